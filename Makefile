@@ -1,0 +1,51 @@
+# Fresh-machine entry points: `make repro` and `make test`.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+STAMP := $(VENV)/.installed
+export DVC_NO_ANALYTICS := 1
+export RAY_USAGE_STATS_ENABLED := 0
+export MPLBACKEND := Agg
+
+.PHONY: repro test lint pytest install sysdeps clean readme
+
+$(PY):
+	python3 -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+
+sysdeps:
+	@if ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then :; \
+	elif [ "$$(id -u)" = "0" ]; then \
+	  echo "installing libusb-1.0-0 (needed by open3d-cpu)"; \
+	  apt-get update -qq && apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	else \
+	  echo "open3d-cpu needs the system library libusb-1.0-0: run 'sudo apt-get install -y libusb-1.0-0' and retry" >&2; exit 1; \
+	fi
+
+# Reinstall only when the project definition changes.
+$(STAMP): pyproject.toml | $(PY)
+	$(MAKE) sysdeps
+	$(PIP) install --quiet torch==2.13.0
+	$(PIP) install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+repro: install
+	$(VENV)/bin/dvc repro
+
+lint: install
+	$(VENV)/bin/ruff check pipeline drift schemas tests bench
+	$(VENV)/bin/ruff format --check pipeline drift schemas tests bench
+	$(VENV)/bin/mypy pipeline drift schemas
+
+pytest: install
+	$(VENV)/bin/pytest -n 2 -q
+
+test: lint pytest
+
+readme: install
+	$(VENV)/bin/drift report --readme
+
+clean:
+	rm -rf $(VENV)

@@ -1,0 +1,1 @@
+"""DRIFT, its baselines and ablations behind one planner interface."""

@@ -1,0 +1,61 @@
+"""The contract between data, models, training and evaluation.
+
+A batch is a dict of tensors (all in the anchor's local frame, metres):
+
+- ``points``: (B, N, 3) float32, the padded merged LiDAR cloud
+- ``points_mask``: (B, N) bool, True where a point is real
+- ``points_frame``: (B, N) int64, which scan a point came from (0 = newest)
+- ``vel_hist``: (B, 10, 2) float32, (v_x, w_z) at 10 Hz, newest last
+- ``goal``: (B, 2) float32, the local goal g_t (= last GT waypoint)
+- ``goal_far``: (B, 2) float32, the sampled far goal
+- ``traj``: (B, 16, 2) float32, the A* ground truth
+- ``obstacles``: (B, K, 3) float32 padded obstacle points (z in the obstacle band)
+- ``obstacles_mask``: (B, K) bool
+
+Every model is a ``Planner``: ``loss(batch) -> dict`` of scalar tensors with key
+``"loss"`` the total to minimize, and ``sample(batch, ...) -> (B, 16, 2)`` in
+metres. The planner owns its normalizer (from the dataset's ``meta/stats.json``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from torch import nn
+
+if TYPE_CHECKING:
+    import torch
+
+HORIZON = 16
+VEL_FRAMES = 10
+
+Batch = dict[str, "torch.Tensor"]
+
+
+class Planner(nn.Module):
+    """Base class of every trainable planner (DRIFT, baselines, ablations)."""
+
+    #: registry name, e.g. "drift", "bc"
+    name: str = "planner"
+
+    def loss(
+        self, batch: Batch, weights: dict[str, float] | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Training losses; key ``"loss"`` is the weighted total."""
+        raise NotImplementedError
+
+    def sample(
+        self,
+        batch: Batch,
+        *,
+        sampler: str = "ddim",
+        steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Plan: (B, 16, 2) waypoints in metres, local frame. Deterministic models ignore
+        ``sampler``/``steps``; stochastic ones use ``generator`` so a seed fixes the plan."""
+        raise NotImplementedError
+
+    def config(self) -> dict[str, Any]:
+        """JSON-able constructor arguments, stored beside the checkpoint."""
+        raise NotImplementedError
