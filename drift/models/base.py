@@ -19,17 +19,15 @@ metres. The planner owns its normalizer (from the dataset's ``meta/stats.json``)
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, NamedTuple
 
+import torch
 from torch import nn
-
-if TYPE_CHECKING:
-    import torch
 
 HORIZON = 16
 VEL_FRAMES = 10
 
-Batch = dict[str, "torch.Tensor"]
+Batch = dict[str, torch.Tensor]
 
 
 class Planner(nn.Module):
@@ -58,4 +56,42 @@ class Planner(nn.Module):
 
     def config(self) -> dict[str, Any]:
         """JSON-able constructor arguments, stored beside the checkpoint."""
+        raise NotImplementedError
+
+
+class SceneEncoding(NamedTuple):
+    """What a scene encoder gives the denoiser.
+
+    - ``nodes``: (B, Nn, D) node features (E_node; BEV cells for the w/o-GNN ablation)
+    - ``node_xyz``: (B, Nn, 3) node positions in the local frame, metres (for kNN attention)
+    - ``node_mask``: (B, Nn) bool, True for real nodes
+    - ``c_env``: (B, D_env) the global environment context (no goal inside)
+    """
+
+    nodes: torch.Tensor
+    node_xyz: torch.Tensor
+    node_mask: torch.Tensor
+    c_env: torch.Tensor
+
+
+class SceneEncoder(nn.Module):
+    """Interface: ``forward(batch) -> SceneEncoding`` (SSP, or the BEV-CNN ablation)."""
+
+    out_dim: int
+    env_dim: int
+
+    def forward(self, batch: Batch) -> SceneEncoding:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class Denoiser(nn.Module):
+    """Interface of a diffusion denoiser predicting x0 (GTGRU/RDG, or the 1D U-Net ablation).
+
+    ``forward(x_t: (B, 16, 2) normalized, t: (B,) int64, enc: SceneEncoding,
+    c_target: (B, 2) normalized goal) -> x0_hat: (B, 16, 2) normalized``.
+    """
+
+    def forward(  # pragma: no cover - interface
+        self, x_t: torch.Tensor, t: torch.Tensor, enc: SceneEncoding, c_target: torch.Tensor
+    ) -> torch.Tensor:
         raise NotImplementedError
