@@ -9,30 +9,91 @@ bags:
 simulate:
   seed: 7
   worlds: 2
-  duration_s: 180.0
+  duration_s: 240.0
   out: data/sim
+  formats: [bag, ros2_sqlite3, ros2_mcap, mcap]
+  azimuth_step_deg: 0.2
+  rate_hz: 10.0
+  odom_hz: 50.0
 
 extract:
-  lidar_topic: null
-  odom_topic: null
+  lidar_topic: null      # PointCloud2 topic; null auto-detects (densest, names like velodyne/points/lidar)
+  odom_topic: null       # nav_msgs/Odometry or /tf; null auto-detects (Odometry first, else TF)
+  msg_dir: null          # folder of .msg files for ROS2 bags without type definitions
+  tf_parent: odom        # motion edge used when odometry is derived from TF
+  tf_child: base_link
+  row_group_scans: 16    # scans per Parquet row group (bounds memory while streaming)
+  zstd_level: 1
 
 register:
-  icp: true
-  voxel_m: 0.2
-  map_voxel_m: 0.1
+  icp: true                 # scan-to-local-map point-to-plane ICP on top of odometry
+  voxel_m: 0.2              # scan / local-map voxel for ICP
+  map_voxel_m: 0.1          # voxel of the accumulated map.pcd
+  max_odom_gap_s: 0.1       # odom samples further apart around a scan -> source "gap" (one 10 Hz period)
+  base_frame: base_link
+  lidar_frame: null         # null: the scans' header frame
+  max_correspondence_m: 0.6
+  max_iterations: 20
+  min_fitness: 0.5          # below: fall back to the odometry increment
+  max_rmse_m: 0.25
+  max_correction_m: 0.5     # ICP moving the guess further is implausible -> fall back
+  max_correction_deg: 5.0
+  local_map_keyframes: 12   # rolling window: memory flat in bag length
+  keyframe_dist_m: 1.0
+  keyframe_angle_deg: 10.0
+  normal_radius_m: 1.0
+  normal_max_nn: 20
+  max_source_points: 3000
+  min_range_m: 1.0          # the robot's own body
+  seed: 0
 
 map:
   resolution_m: 0.1
-  robot_radius_m: 0.35
+  robot_radius_m: 0.35      # Husky half-width: the floor of the inflation
+  inflation_m: 0.4          # collision radius 0.3 + half a cell 0.05 + range noise, rounded up (DESIGN §6)
+  clearance_weight: 1.0
+  clearance_decay_m: 0.5
+  unknown_is_lethal: true
+  obstacle_z_min_m: 0.15    # obstacle band above the local ground
+  obstacle_z_max_m: 1.5
+  ground_tolerance_m: 0.1
+  ground_cell_m: 1.0        # coarse per-cell min-z ground estimate ...
+  ground_window_m: 5.0      # ... grey-opened over this window (wider than obstacle footprints)
+  max_range_m: 30.0
+  min_range_m: 1.0
+  azimuth_bins: 1440        # 2-D beam traversal resolution (0.25 deg)
+  free_margin_m: 0.15
+  min_hits: 2               # evidence: scans that saw an obstacle in the cell ...
+  occupied_ratio: 0.25      # ... and hits / (hits + beam passes)
+  pad_m: 1.0
+  free_check_radius_m: 1.0
+  scan_stride: 1
 
 label:
-  lidar_hz: 3.0
+  lidar_hz: 3.0             # anchors per second (the paper's LiDAR rate)
+  goals_per_anchor: 3       # samples per anchor
+  train_goal_max_m: 60.0    # train goals within this distance
+  test_goal_min_m: 50.0     # test goals beyond this distance
+  test_goal_max_m: 100.0    # ... and within this cap
+  max_goal_tries: 200       # candidate draws per goal
+  anchors_per_search: 32    # consecutive anchors sharing one goal (one search)
+  max_arc_m: 15.0           # labels cut at this arc length, 16 waypoints
+  pull_margin_m: 0.2        # extra clearance of string-pulled shortcuts
+  seed: 0
+
+split:
+  by: block                 # block (spatial, the paper) or bag
+  block_m: 50.0             # block side
+  test_fraction: 0.25       # share of blocks (or bags) held out
+  test_bags: []             # with by: bag, bag ids or stems to hold out
+  ensure_both: true         # a bag that visits >= 2 blocks feeds both splits
   seed: 0
 
 shard:
   seed: 0
   crop_radius_m: 30.0
   voxel_m: 0.1
+  max_shard_mb: 96.0
 
 challenge:
   width_m: 2.0
@@ -41,11 +102,90 @@ challenge:
   length_ratio: 1.5
   mode: any
   split: test
+  clutter_radius_m: 3.0
+  width_cap_m: 10.0
+  jerk_hz: 10.0
+  jerk_interpolation: cubic
+  unknown_blocks_width: false
 
 metrics:
   dt: 0.1
   collision_radius: 0.3
   success_fde_m: 0.5
+  densify_m: 0.05
+  obstacle_z_min: 0.2
+  obstacle_z_max: 1.5
 
 train:
   preset: quick
+  seed: 0
+  device: auto
+  loss:
+    simple: 1.0
+    imit: 0.1
+    smooth: 0.1
+    coll: 1.0
+    stage2_smooth_mult: 2.0
+    stage2_coll_mult: 3.0
+    r_safe: 0.3
+    dtw_gamma: 0.1
+  data:
+    max_points: 4096
+    max_obstacles: 1024
+    obstacle_z_min: 0.2
+    obstacle_z_max: 1.5
+    val_fraction: 0.1
+  presets:
+    quick:
+      epochs: 40
+      stage1_epochs: 25
+      batch_size: 32
+      lr: 0.002
+      weight_decay: 0.0001
+      warmup_steps: 50
+      grad_clip: 1.0
+      ema_decay: 0.99
+      num_workers: 0
+      threads: 2
+      val_every: 200
+      val_samples: 64
+      val_steps: 10
+      checkpoint_every: 200
+      model:
+        ssp: {voxel_m: 0.2, max_nodes: 192, k: 8, hidden: 48, layers: 3, env_dim: 96}
+        gtgru: {hidden: 64, attn_dim: 48, k_env: 16}
+        diffusion: {steps: 100}
+    paper:
+      epochs: 200
+      stage1_epochs: 120
+      batch_size: 128
+      lr: 0.0005
+      weight_decay: 0.0001
+      warmup_steps: 1000
+      grad_clip: 1.0
+      ema_decay: 0.999
+      num_workers: 8
+      val_every: 1000
+      val_samples: 512
+      val_steps: 10
+      checkpoint_every: 1000
+      data: {max_points: 16384, max_obstacles: 4096}
+      model:
+        ssp: {voxel_m: 0.2, max_nodes: 1024, k: 8, hidden: 128, layers: 4, env_dim: 256}
+        gtgru: {hidden: 256, attn_dim: 128, k_env: 32}
+        diffusion: {steps: 100}
+
+eval:
+  sampler: ddim
+  steps: 10
+  seed: 0
+  batch_size: 64
+  latency_runs: 20
+  plot_samples: 12
+  device: auto
+
+plan:
+  sampler: ddim
+  steps: 10
+  seed: 0
+  device: auto

@@ -2,7 +2,17 @@
 
 from __future__ import annotations
 
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
 import typer
+
+from drift.report import register as register_report
+from pipeline.cliutil import handle_errors
+from pipeline.config import DEFAULT_PARAMS
+from pipeline.config import section as params_section
 
 app = typer.Typer(
     name="drift",
@@ -11,6 +21,152 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+
+class Model(str, Enum):
+    drift = "drift"
+    bc = "bc"
+    cvae = "cvae"
+    s2tnet = "s2tnet"
+    dtg = "dtg"
+
+
+class Ablation(str, Enum):
+    gnn = "gnn"
+    gtgru = "gtgru"
+    attention = "attention"
+
+
+class Preset(str, Enum):
+    quick = "quick"
+    paper = "paper"
+
+
+class Device(str, Enum):
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+class Split(str, Enum):
+    test = "test"
+    challenge = "challenge"
+    train = "train"
+
+
+class Sampler(str, Enum):
+    ddim = "ddim"
+    ddpm = "ddpm"
+
+
+PARAMS_OPT = typer.Option(DEFAULT_PARAMS, "--params", help="params.yaml to read the stage's section from.")
+
+
+def _section(name: str, params: Path) -> dict[str, Any]:
+    # the default file may be absent (all defaults); an explicit one must exist
+    missing_default = params == DEFAULT_PARAMS and not params.exists()
+    return params_section(name, None if missing_default else params)
+
+
+def _metrics_cfg(params: Path) -> Any:
+    from drift.metrics import MetricsConfig
+    from pipeline.config import from_section
+
+    return from_section(MetricsConfig, _section("metrics", params))
+
+
+@handle_errors
+def train_cmd(
+    shards: Path = typer.Argument(..., help="Shards directory (train/, meta/stats.json)."),
+    out: Path = typer.Option(..., "--out", help="Run folder, e.g. runs/drift."),
+    model: Model = typer.Option(Model.drift, "--model", help="Planner to train."),
+    ablate: Ablation | None = typer.Option(None, "--ablate", help="DRIFT ablation."),
+    preset: Preset | None = typer.Option(None, "--preset", help="train.presets.<name> (default: train.preset)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.pt."),
+    max_steps: int | None = typer.Option(None, "--max-steps", min=1, help="Cap on optimizer steps."),
+    device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto (default: train.device)."),
+    params: Path = PARAMS_OPT,
+) -> None:
+    """Train a planner on SHARDS; writes a checkpoint folder and dvclive logs to OUT."""
+    from drift.train import train, train_config
+
+    cfg = train_config(
+        _section("train", params),
+        preset.value if preset else None,
+        max_steps=max_steps,
+        device=device.value if device else None,
+    )
+    summary = train(
+        shards, out, model.value, ablate.value if ablate else None, cfg, _metrics_cfg(params), resume
+    )
+    typer.echo(json.dumps(summary, sort_keys=True))
+
+
+@handle_errors
+def eval_cmd(
+    ckpt: Path = typer.Argument(..., help="Checkpoint folder written by 'drift train'."),
+    shards: Path = typer.Argument(..., help="Shards directory."),
+    split: Split = typer.Option(Split.test, "--split", help="Split to score."),
+    out: Path = typer.Option(Path("metrics.json"), "--out", help="metrics.json path; per_sample.parquet and trajectories.png go beside it."),
+    sampler: Sampler | None = typer.Option(None, "--sampler", help="ddim or ddpm (default: eval.sampler)."),
+    steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
+    seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
+    device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
+    params: Path = PARAMS_OPT,
+) -> None:
+    """Score a checkpoint on a split; prints the metrics as JSON on stdout."""
+    from drift.evaluate import EvalConfig, evaluate
+    from pipeline.config import from_section
+
+    cfg = from_section(
+        EvalConfig,
+        _section("eval", params),
+        sampler=sampler.value if sampler else None,
+        steps=steps,
+        seed=seed,
+        device=device.value if device else None,
+    )
+    if sampler == Sampler.ddpm and steps is None:
+        cfg.steps = None
+    result = evaluate(ckpt, shards, split.value, out, cfg, _metrics_cfg(params))
+    typer.echo(json.dumps(result, sort_keys=True))
+
+
+@handle_errors
+def plan_cmd(
+    ckpt: Path = typer.Argument(..., help="Checkpoint folder written by 'drift train'."),
+    dataset: Path = typer.Option(..., "--dataset", help="Shards directory holding the samples."),
+    samples: str = typer.Option(..., "--samples", help="Comma-separated sample ids."),
+    out: Path = typer.Option(Path("plans.mcap"), "--out", help="The .mcap to write."),
+    png: Path | None = typer.Option(None, "--png", help="Also draw the plans into this PNG."),
+    sampler: Sampler | None = typer.Option(None, "--sampler", help="ddim or ddpm (default: plan.sampler)."),
+    steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
+    seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
+    device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
+    params: Path = PARAMS_OPT,
+) -> None:
+    """Plan the given samples; writes cloud + plan + GT per anchor into an .mcap."""
+    from drift.evaluate import EvalConfig
+    from drift.plan import plan
+    from pipeline.config import from_section
+
+    cfg = from_section(
+        EvalConfig,
+        _section("plan", params),
+        sampler=sampler.value if sampler else None,
+        steps=steps,
+        seed=seed,
+        device=device.value if device else None,
+    )
+    ids = [s.strip() for s in samples.split(",") if s.strip()]
+    anchors = plan(ckpt, dataset, ids, out, cfg, _metrics_cfg(params), png)
+    typer.echo(json.dumps({"out": str(out), "anchors": len(anchors)}))
+
+
+app.command("train")(train_cmd)
+app.command("eval")(eval_cmd)
+app.command("plan")(plan_cmd)
+register_report(app)
 
 
 def main() -> None:

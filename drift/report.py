@@ -1,9 +1,696 @@
-"""``drift report``: the results table (filled in by its owner)."""
+"""``drift report``: the paper's Table I, its plots and the README block, from ``runs/``.
+
+Inputs are what ``drift eval`` writes for every run::
+
+    runs/<run>/eval_test/metrics.json        # keys: model, ablate, split, n, FDE, LF, ...
+    runs/<run>/eval_test/per_sample.parquet  # sample_id, fde, collided, success, jerk, lf
+    runs/<run>/eval_challenge/...
+
+Outputs (under ``--out``, default ``reports/``)::
+
+    results.md                          # one table per split, rows in the paper's order
+    results.json                        # the same numbers, machine-readable
+    plots/success_vs_fde_<split>.csv    # success rate (%) vs FDE threshold, one column per row
+    plots/success_vs_fde.png            # the docking figure, both splits
+    plots/fde_jerk.json                 # the FDE-Jerk trade-off, one record per row and split
+    plots/fde_jerk.png                  # the same scatter with labelled points
+    plots/trajectories_<split>.png      # Fig. 3 style grid: every checkpoint on the same samples
+
+The tables are generated, never typed: ``--readme`` pastes them between the
+``<!-- results:start -->`` and ``<!-- results:end -->`` markers of README.md.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow.parquet as pq
 import typer
+
+from pipeline.atomic import write_json, write_text
+from pipeline.cliutil import handle_errors, info, warn
+from pipeline.config import DEFAULT_PARAMS, from_section, section
+from pipeline.errors import (
+    BagFormatError,
+    InputNotFoundError,
+    MissingDataError,
+    ValidationError,
+)
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+SPLITS = ("test", "challenge")
+README_START = "<!-- results:start -->"
+README_END = "<!-- results:end -->"
+#: Keys every metrics.json must hold for a table row.
+REQUIRED_KEYS = ("model", "split", "n", "FDE", "LF", "Jerk", "jerk_dt", "PCR", "ISR", "latency_s")
+PER_SAMPLE_COLUMNS = ("sample_id", "fde", "collided")
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One row of Table I: a model, optionally with one ablation."""
+
+    model: str
+    ablate: str | None
+    label: str
+
+    @property
+    def slug(self) -> str:
+        """A file- and column-safe key, e.g. ``drift_wo_gnn``."""
+        return self.model if self.ablate is None else f"{self.model}_wo_{self.ablate}"
+
+
+#: The paper's row order (Table I): baselines, then DRIFT and its ablations.
+METHODS: tuple[Method, ...] = (
+    Method("bc", None, "BC"),
+    Method("cvae", None, "CVAE"),
+    Method("s2tnet", None, "S2TNet"),
+    Method("dtg", None, "DTG"),
+    Method("drift", None, "DRIFT"),
+    Method("drift", "gnn", "DRIFT w/o GNN"),
+    Method("drift", "gtgru", "DRIFT w/o GTGRU (U-Net)"),
+    Method("drift", "attention", "DRIFT w/o attention"),
+)
+
+
+@dataclasses.dataclass
+class ReportConfig:
+    """The ``report`` section of params.yaml."""
+
+    runs: str = "runs"
+    out: str = "reports"
+    readme: str = "README.md"
+    #: shards directory for the trajectory grid
+    dataset: str = "dataset"
+    #: success-vs-FDE curve: thresholds step, step*2, ..., fde_max_m (metres)
+    fde_step_m: float = 0.05
+    fde_max_m: float = 2.0
+    #: trajectory grid: how many samples (rows), from which split, which seed
+    grid_samples: int = 4
+    grid_split: str = "challenge"
+    grid_seed: int = 0
+    #: sampler used for the grid's stochastic planners (None steps = the planner's default)
+    grid_sampler: str = "ddim"
+    grid_steps: int | None = None
+
+
+@dataclasses.dataclass
+class RunResult:
+    """One evaluated (run, split): its metrics.json and where its files are."""
+
+    method: Method
+    split: str
+    metrics: dict[str, Any]
+    run_dir: Path
+    eval_dir: Path
+
+    @property
+    def per_sample_path(self) -> Path:
+        return self.eval_dir / "per_sample.parquet"
+
+
+def method_for(model: str, ablate: str | None) -> Method:
+    """The Table I row of ``model``/``ablate`` (an unknown pair gets its own label)."""
+    ablate = ablate or None
+    for m in METHODS:
+        if m.model == model and m.ablate == ablate:
+            return m
+    label = model if ablate is None else f"{model} w/o {ablate}"
+    return Method(model, ablate, label)
+
+
+def _read_metrics(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise BagFormatError(
+            f"{path}: not valid JSON ({err.msg}); re-run `drift eval` for this run"
+        ) from err
+    if not isinstance(data, dict):
+        raise BagFormatError(f"{path}: expected a JSON object; re-run `drift eval` for this run")
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise MissingDataError(
+            f"{path}: missing key(s) {', '.join(missing)}; it was not written by this "
+            "version of `drift eval`, re-run it"
+        )
+    return data
+
+
+def collect_runs(runs_dir: Path) -> list[RunResult]:
+    """Every ``runs_dir/*/eval_<split>/metrics.json``, one per (method, split).
+
+    Raises:
+        InputNotFoundError: ``runs_dir`` is missing or holds no evaluated run.
+        ValidationError: two runs evaluate the same method on the same split.
+    """
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        raise InputNotFoundError(
+            f"{runs_dir}: runs folder not found; train and evaluate first (`dvc repro`, or "
+            "`drift train` then `drift eval`), or pass the folder that holds the runs"
+        )
+    results: list[RunResult] = []
+    seen: dict[tuple[str, str], Path] = {}
+    for split in SPLITS:
+        for path in sorted(runs_dir.glob(f"*/eval_{split}/metrics.json")):
+            metrics = _read_metrics(path)
+            if metrics["split"] != split:
+                raise ValidationError(
+                    f"{path}: says split '{metrics['split']}' but lies in eval_{split}/; "
+                    "re-run `drift eval` with the matching --split and --out"
+                )
+            method = method_for(str(metrics["model"]), metrics.get("ablate"))
+            key = (method.slug, split)
+            if key in seen:
+                raise ValidationError(
+                    f"{path}: {method.label} on {split} is already given by {seen[key]}; "
+                    "remove or rename one of the two runs"
+                )
+            seen[key] = path
+            results.append(RunResult(method, split, metrics, path.parent.parent, path.parent))
+    if not results:
+        raise InputNotFoundError(
+            f"{runs_dir}: no */eval_test/metrics.json or */eval_challenge/metrics.json; "
+            "run `drift eval RUN/ SHARDS --split test --out RUN/eval_test/metrics.json` first"
+        )
+    return results
+
+
+def ordered(results: Sequence[RunResult], split: str) -> list[RunResult]:
+    """The rows of one split in the paper's order; unknown methods last, by label."""
+    rank = {m.slug: i for i, m in enumerate(METHODS)}
+    rows = [r for r in results if r.split == split]
+    return sorted(rows, key=lambda r: (rank.get(r.method.slug, len(METHODS)), r.method.label))
+
+
+# --------------------------------------------------------------------------- tables
+
+#: (header, metrics key, digits, direction) of the numeric columns; direction picks the
+#: best value to bold: "max", "min", or "100" (closest to 100 %).
+COLUMNS: tuple[tuple[str, str, int, str], ...] = (
+    ("ISR (%) ↑", "ISR", 2, "max"),
+    ("PCR (%) ↓", "PCR", 2, "min"),
+    ("LF (%) →100", "LF", 2, "100"),
+    ("FDE (m) ↓", "FDE", 3, "min"),
+    ("Jerk (m/s³) ↓", "Jerk", 2, "min"),
+    ("Latency (s) ↓", "latency_s", 3, "min"),
+)
+
+
+def _fmt(value: Any, digits: int) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{float(value):.{digits}f}"
+
+
+def _best(values: list[str], direction: str) -> set[str]:
+    nums = [(float(v), v) for v in values if v != "—"]
+    if not nums:
+        return set()
+    if direction == "max":
+        target = max(n for n, _ in nums)
+        return {v for n, v in nums if n == target}
+    if direction == "min":
+        target = min(n for n, _ in nums)
+        return {v for n, v in nums if n == target}
+    target = min(abs(n - 100.0) for n, _ in nums)
+    return {v for n, v in nums if abs(n - 100.0) == target}
+
+
+def _sampler(metrics: dict[str, Any]) -> str:
+    sampler = metrics.get("sampler")
+    if not sampler or sampler == "none":
+        return "—"
+    steps = metrics.get("steps")
+    return f"{sampler} × {steps}" if steps else str(sampler)
+
+
+def _unique(rows: Sequence[RunResult], key: str) -> Any:
+    values = {json.dumps(r.metrics.get(key)) for r in rows}
+    return rows[0].metrics.get(key) if len(values) == 1 else None
+
+
+def _device(metrics: dict[str, Any]) -> str:
+    device = metrics.get("latency_device") or "unknown device"
+    threads = metrics.get("latency_threads")
+    if threads:
+        return f"{device}, {threads} thread{'s' if int(threads) != 1 else ''}"
+    return str(device)
+
+
+def render_table(rows: Sequence[RunResult], split: str) -> str:
+    """One split's Table I as GitHub markdown (best value per column in bold).
+
+    Jerk's dt and the latency device go into the header when every row shares
+    them, otherwise into each cell, so a number is never shown without them.
+    """
+    if not rows:
+        return f"### {split.capitalize()} split\n\nNo evaluated run for this split.\n"
+    dt = _unique(rows, "jerk_dt")
+    device = _device(rows[0].metrics) if len({_device(r.metrics) for r in rows}) == 1 else None
+    headers = ["Method"]
+    for header, key, _, _ in COLUMNS:
+        if key == "Jerk" and dt is not None:
+            header = f"Jerk (m/s³, dt = {dt} s) ↓"
+        if key == "latency_s" and device is not None:
+            header = f"Latency (s, {device}) ↓"
+        headers.append(header)
+    headers.append("Sampler")
+    cells: list[list[str]] = []
+    for r in rows:
+        line = [r.method.label]
+        for _, key, digits, _ in COLUMNS:
+            text = _fmt(r.metrics.get(key), digits)
+            if key == "Jerk" and dt is None and text != "—":
+                text += f" (dt {r.metrics.get('jerk_dt')} s)"
+            if key == "latency_s" and device is None and text != "—":
+                text += f" ({_device(r.metrics)})"
+            line.append(text)
+        line.append(_sampler(r.metrics))
+        cells.append(line)
+    for c, (_, _, _, direction) in enumerate(COLUMNS, start=1):
+        # compare the printed numbers, so a bolded tie is a tie the reader can see
+        numbers = [row[c].split(" ")[0] for row in cells]
+        best = _best(numbers, direction)
+        for row, num in zip(cells, numbers, strict=True):
+            if num in best:
+                row[c] = row[c].replace(num, f"**{num}**", 1)
+    ns = sorted({int(r.metrics["n"]) for r in rows})
+    n_text = f"n = {ns[0]}" if len(ns) == 1 else "n = " + "/".join(str(n) for n in ns)
+    out = [f"### {split.capitalize()} split ({n_text} samples)", ""]
+    out.append("| " + " | ".join(headers) + " |")
+    out.append("|" + "---|" + "---:|" * len(COLUMNS) + "---|")
+    out.extend("| " + " | ".join(line) + " |" for line in cells)
+    missing = [m.label for m in METHODS if m.slug not in {r.method.slug for r in rows}]
+    if missing:
+        out.extend(["", f"Not evaluated on this split: {', '.join(missing)}."])
+    return "\n".join(out) + "\n"
+
+
+def render_markdown(results: Sequence[RunResult]) -> str:
+    """Both tables plus the legend, as pasted into results.md and README.md."""
+    parts = [render_table(ordered(results, split), split) for split in SPLITS]
+    legend = (
+        "ISR: collision-free and FDE < 0.5 m; PCR: path within the collision radius of an "
+        "obstacle point; LF: 100 · predicted / ground-truth length (origin included); "
+        "FDE: final waypoint to the local goal; Jerk: mean ‖Δ³w‖/dt³ with the origin "
+        "prepended; Latency: median wall-clock of one batch-1 plan (encoder and every "
+        "sampler step). Generated by `drift report` from `runs/*/eval_*/metrics.json`; "
+        "do not edit by hand."
+    )
+    return "\n".join(parts) + "\n" + legend + "\n"
+
+
+def results_json(results: Sequence[RunResult]) -> dict[str, Any]:
+    """``{split: {slug: {label, run, metric...}}}`` in table order."""
+    out: dict[str, Any] = {}
+    for split in SPLITS:
+        rows: dict[str, Any] = {}
+        for r in ordered(results, split):
+            entry = {"label": r.method.label, "run": r.run_dir.name}
+            entry.update({k: v for k, v in r.metrics.items() if k not in ("split",)})
+            rows[r.method.slug] = entry
+        out[split] = rows
+    return out
+
+
+def update_readme(readme: Path, block: str) -> None:
+    """Replace the text between the results markers of ``readme`` by ``block``.
+
+    A README without the markers gets a ``## Results`` section with them at the end.
+
+    Raises:
+        InputNotFoundError: ``readme`` does not exist.
+        ValidationError: the markers are there but out of order or repeated.
+    """
+    if not readme.exists():
+        raise InputNotFoundError(f"{readme}: README not found; pass --readme-path")
+    text = readme.read_text()
+    starts, ends = text.count(README_START), text.count(README_END)
+    if starts == 0 and ends == 0:
+        text = text.rstrip("\n") + f"\n\n## Results\n\n{README_START}\n{README_END}\n"
+    elif starts != 1 or ends != 1 or text.index(README_START) > text.index(README_END):
+        raise ValidationError(
+            f"{readme}: expected one '{README_START}' followed by one '{README_END}'; "
+            "fix the markers by hand, then re-run `drift report --readme`"
+        )
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    write_text(readme, f"{head}{README_START}\n{block.strip()}\n{README_END}{tail}")
+
+
+# --------------------------------------------------------------------------- plots
+
+
+def thresholds(cfg: ReportConfig) -> np.ndarray:
+    """FDE thresholds (m) of the success curve: step, 2·step, ..., max."""
+    if cfg.fde_step_m <= 0 or cfg.fde_max_m < cfg.fde_step_m:
+        raise ValidationError(
+            f"report: fde_step_m={cfg.fde_step_m}, fde_max_m={cfg.fde_max_m}; need "
+            "0 < fde_step_m <= fde_max_m in params.yaml"
+        )
+    count = round(cfg.fde_max_m / cfg.fde_step_m)
+    return np.round(np.arange(1, count + 1) * cfg.fde_step_m, 6)
+
+
+def read_per_sample(path: Path) -> dict[str, np.ndarray]:
+    """``fde`` and ``collided`` columns of a per_sample.parquet."""
+    if not path.exists():
+        raise InputNotFoundError(
+            f"{path}: per-sample results not found; re-run `drift eval` for this run"
+        )
+    table = pq.read_table(path)
+    missing = [c for c in PER_SAMPLE_COLUMNS if c not in table.column_names]
+    if missing:
+        raise MissingDataError(
+            f"{path}: missing column(s) {', '.join(missing)}; re-run `drift eval` for this run"
+        )
+    return {
+        "sample_id": np.asarray(table.column("sample_id").to_pylist(), dtype=object),
+        "fde": table.column("fde").to_numpy().astype(np.float64),
+        "collided": table.column("collided").to_numpy().astype(bool),
+    }
+
+
+def success_curve(fde: np.ndarray, collided: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """Success rate (%) at each threshold: collision-free and FDE < threshold.
+
+    At the ISR threshold (0.5 m) this equals ISR, so the curve and the table agree.
+    """
+    if fde.size == 0:
+        return np.full(thr.shape, np.nan)
+    ok = (fde[None, :] < thr[:, None]) & ~collided[None, :]
+    rate: np.ndarray = 100.0 * ok.mean(axis=1)
+    return rate
+
+
+def write_success_plots(
+    results: Sequence[RunResult], cfg: ReportConfig, plots: Path
+) -> dict[str, dict[str, np.ndarray]]:
+    """One CSV per split (threshold_m + one column per method) and the PNG; returns curves."""
+    thr = thresholds(cfg)
+    curves: dict[str, dict[str, np.ndarray]] = {}
+    for split in SPLITS:
+        rows = ordered(results, split)
+        if not rows:
+            continue
+        curves[split] = {}
+        for r in rows:
+            ps = read_per_sample(r.per_sample_path)
+            curves[split][r.method.slug] = success_curve(ps["fde"], ps["collided"], thr)
+        slugs = list(curves[split])
+        lines = [",".join(["threshold_m", *slugs])]
+        for i, t in enumerate(thr):
+            lines.append(",".join([f"{t:g}", *(f"{curves[split][s][i]:.4f}" for s in slugs)]))
+        write_text(plots / f"success_vs_fde_{split}.csv", "\n".join(lines) + "\n")
+    _plot_success_png(curves, thr, results, plots / "success_vs_fde.png")
+    return curves
+
+
+def _labels(results: Sequence[RunResult]) -> dict[str, str]:
+    return {r.method.slug: r.method.label for r in results}
+
+
+def _plot_success_png(
+    curves: dict[str, dict[str, np.ndarray]],
+    thr: np.ndarray,
+    results: Sequence[RunResult],
+    path: Path,
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = _labels(results)
+    fig, axes = plt.subplots(1, len(curves), figsize=(5.5 * len(curves), 4), squeeze=False)
+    for ax, (split, by_method) in zip(axes[0], curves.items(), strict=True):
+        for slug, values in by_method.items():
+            ax.plot(thr, values, marker=".", label=labels[slug])
+        ax.set_xlabel("FDE threshold (m)")
+        ax.set_ylabel("success rate (%)")
+        ax.set_title(f"Docking: collision-free and FDE < threshold, {split}", fontsize=9)
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save_png(fig, path)
+    plt.close(fig)
+
+
+def _save_png(fig: Any, path: Path) -> None:
+    from pipeline.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+
+
+def write_tradeoff_plots(results: Sequence[RunResult], plots: Path) -> list[dict[str, Any]]:
+    """``fde_jerk.json`` (records: method, split, FDE, Jerk) and a labelled PNG."""
+    records = [
+        {
+            "method": r.method.label,
+            "slug": r.method.slug,
+            "split": r.split,
+            "FDE": float(r.metrics["FDE"]),
+            "Jerk": float(r.metrics["Jerk"]),
+        }
+        for split in SPLITS
+        for r in ordered(results, split)
+    ]
+    write_json(plots / "fde_jerk.json", records)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    splits = [s for s in SPLITS if any(rec["split"] == s for rec in records)]
+    fig, axes = plt.subplots(1, len(splits), figsize=(5.5 * len(splits), 4), squeeze=False)
+    for ax, split in zip(axes[0], splits, strict=True):
+        for rec in (r for r in records if r["split"] == split):
+            ax.scatter(rec["FDE"], rec["Jerk"], s=30)
+            ax.annotate(rec["method"], (rec["FDE"], rec["Jerk"]), fontsize=7)
+        dt = _unique(ordered(results, split), "jerk_dt")
+        values = [(rec["FDE"], rec["Jerk"]) for rec in records if rec["split"] == split]
+        # the interesting rows differ by centimetres and by orders of magnitude in jerk
+        if all(f > 0 and j > 0 for f, j in values):
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        ax.set_xlabel("FDE (m)")
+        ax.set_ylabel(f"Jerk (m/s³, dt = {dt} s)" if dt is not None else "Jerk (m/s³)")
+        ax.set_title(f"Precision vs smoothness, {split} (lower-left is better)")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save_png(fig, plots / "fde_jerk.png")
+    plt.close(fig)
+    return records
+
+
+# --------------------------------------------------------------------------- trajectory grid
+
+
+def grid_indices(n_rows: int, n_samples: int) -> list[int]:
+    """``n_samples`` row indices spread evenly over a split of ``n_rows`` (deterministic)."""
+    n = max(0, min(n_samples, n_rows))
+    if n == 0:
+        return []
+    return sorted({int(i) for i in np.linspace(0, n_rows - 1, n).round()})
+
+
+def write_trajectory_grid(
+    results: Sequence[RunResult], cfg: ReportConfig, plots: Path
+) -> Path | None:
+    """Fig. 3 style: rows = the same ``grid_samples`` samples, columns = every checkpoint.
+
+    Each run folder is a checkpoint (``drift train --out runs/NAME``). Stochastic planners
+    are sampled with ``grid_sampler``/``grid_steps`` and a generator seeded by
+    ``grid_seed``, so the figure is reproducible. Returns None (with a warning) when the
+    dataset is absent, since the tables do not need it.
+
+    Raises:
+        DataNotFoundError / CheckpointError: a run folder is not a loadable checkpoint.
+    """
+    dataset = Path(cfg.dataset)
+    if not (dataset / cfg.grid_split).is_dir():
+        warn(
+            f"{dataset / cfg.grid_split}: not found, so no trajectory grid; pass --dataset "
+            "SHARDS (or --no-grid to skip it on purpose)"
+        )
+        return None
+    import torch
+
+    from drift.data import ShardDataset, collate
+    from drift.evaluate import data_config_for
+    from drift.metrics import MetricsConfig
+    from drift.models.registry import planner_from_checkpoint
+
+    runs: dict[str, RunResult] = {}
+    for r in ordered(results, cfg.grid_split) or ordered(results, SPLITS[0]):
+        runs.setdefault(r.method.slug, r)
+    if not runs:
+        return None
+    mcfg = MetricsConfig()
+    columns: list[tuple[str, np.ndarray]] = []
+    rows: list[dict[str, Any]] = []
+    for slug, r in runs.items():
+        planner, meta = planner_from_checkpoint(r.run_dir)
+        ds = ShardDataset(dataset, cfg.grid_split, data_config_for(meta, mcfg))
+        idx = grid_indices(len(ds), cfg.grid_samples)
+        if not idx:
+            raise MissingDataError(f"{dataset / cfg.grid_split}: no rows to draw the grid from")
+        items = [ds[i] for i in idx]
+        if not rows:
+            rows = items
+        gen = torch.Generator().manual_seed(cfg.grid_seed)
+        with torch.no_grad():
+            pred = planner.sample(
+                collate(items), sampler=cfg.grid_sampler, steps=cfg.grid_steps, generator=gen
+            )
+        columns.append((_labels(results)[slug], pred.numpy()))
+    path = plots / f"trajectories_{cfg.grid_split}.png"
+    _plot_grid(rows, columns, path)
+    return path
+
+
+def _plot_grid(
+    rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, np.ndarray]], path: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n_r, n_c = len(rows), len(columns)
+    fig, axes = plt.subplots(n_r, n_c, figsize=(2.6 * n_c, 2.6 * n_r), squeeze=False)
+    for i, row in enumerate(rows):
+        pts, gt, goal = row["points"], row["traj"], row["goal"]
+        # one extent per row, so the methods are compared at the same scale
+        every = np.concatenate([gt, *(pred[i] for _, pred in columns)])
+        span = max(4.0, float(np.abs(every).max()) + 2.0)
+        near = (np.abs(pts[:, 0]) < span + 2) & (np.abs(pts[:, 1]) < span)
+        for j, (label, pred) in enumerate(columns):
+            ax = axes[i, j]
+            plan = pred[i]
+            ax.scatter(pts[near, 0], pts[near, 1], s=0.8, c="#888888", linewidths=0)
+            ax.plot(*np.vstack([[0, 0], gt]).T, color="#aaaaaa", lw=3, alpha=0.8)
+            ax.plot(*np.vstack([[0, 0], plan]).T, color="#2b1d4e", lw=1.3, marker=".", ms=2.5)
+            ax.plot(goal[0], goal[1], "*", color="#d62728", ms=7)
+            ax.set_xlim(-2.0, span)
+            ax.set_ylim(-span / 2 - 1, span / 2 + 1)
+            ax.set_aspect("equal")
+            ax.tick_params(labelsize=5)
+            if i == 0:
+                ax.set_title(label, fontsize=8)
+            if j == 0:
+                ax.set_ylabel(str(row["sample_id"]), fontsize=6)
+    fig.suptitle("Plans (dark) vs ground truth (light grey) on the same samples", fontsize=9)
+    fig.tight_layout()
+    _save_png(fig, path)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- driver
+
+
+@dataclasses.dataclass
+class ReportOutputs:
+    """What ``write_report`` wrote."""
+
+    markdown: Path
+    json: Path
+    plots: list[Path]
+    rows: int
+
+
+def write_report(cfg: ReportConfig, *, readme: bool = False, grid: bool = True) -> ReportOutputs:
+    """Collect the runs and write tables, JSON and plots (and the README block).
+
+    ``grid`` draws the trajectory comparison grid, which needs the checkpoints and
+    the dataset; without the dataset it is skipped with a warning.
+    """
+    results = collect_runs(Path(cfg.runs))
+    out = Path(cfg.out)
+    plots = out / "plots"
+    markdown = render_markdown(results)
+    write_text(out / "results.md", "# Results (Table I)\n\n" + markdown)
+    # not write_json: that sorts keys, and the rows should keep the table's order
+    write_text(out / "results.json", json.dumps(results_json(results), indent=2) + "\n")
+    write_success_plots(results, cfg, plots)
+    write_tradeoff_plots(results, plots)
+    written = [plots / f"success_vs_fde_{s}.csv" for s in SPLITS if ordered(results, s)]
+    written += [plots / "success_vs_fde.png", plots / "fde_jerk.json", plots / "fde_jerk.png"]
+    if grid:
+        png = write_trajectory_grid(results, cfg, plots)
+        if png is not None:
+            written.append(png)
+    if readme:
+        update_readme(Path(cfg.readme), markdown)
+    return ReportOutputs(out / "results.md", out / "results.json", written, len(results))
 
 
 def register(app: typer.Typer) -> None:
     """Add the ``report`` command to ``app``."""
+
+    @app.command("report")
+    @handle_errors
+    def report_cmd(
+        runs: Path | None = typer.Argument(
+            None, help="Folder of runs (each with eval_test/ and eval_challenge/)."
+        ),
+        out: Path | None = typer.Option(None, "--out", help="Output folder [reports]."),
+        readme: bool = typer.Option(
+            False, "--readme", help="Also paste the tables into the README's results block."
+        ),
+        readme_path: Path | None = typer.Option(None, "--readme-path", help="[README.md]"),
+        dataset: Path | None = typer.Option(
+            None, "--dataset", help="Shards for the trajectory grid [dataset]."
+        ),
+        grid: bool = typer.Option(
+            True, "--grid/--no-grid", help="Draw the trajectory grid (needs checkpoints)."
+        ),
+        params: Path = typer.Option(DEFAULT_PARAMS, "--params", help="params.yaml to read."),
+    ) -> None:
+        """Write reports/results.md + results.json + plots from every evaluated run."""
+        # the default params file may be absent (all defaults); an explicit one must exist
+        missing_default = params == DEFAULT_PARAMS and not params.exists()
+        cfg = from_section(
+            ReportConfig,
+            section("report", None if missing_default else params),
+            runs=str(runs) if runs else None,
+            out=str(out) if out else None,
+            readme=str(readme_path) if readme_path else None,
+            dataset=str(dataset) if dataset else None,
+        )
+        result = write_report(cfg, readme=readme, grid=grid)
+        info(f"{result.rows} results -> {result.markdown}, {result.json}")
+        for p in result.plots:
+            info(f"  plot {p}")
+        if readme:
+            info(f"tables pasted into {cfg.readme}")
+
+    _ = report_cmd
+
+
+__all__ = [
+    "METHODS",
+    "Method",
+    "ReportConfig",
+    "RunResult",
+    "collect_runs",
+    "register",
+    "render_markdown",
+    "render_table",
+    "success_curve",
+    "update_readme",
+    "write_report",
+    "write_trajectory_grid",
+]

@@ -1,9 +1,61 @@
-"""CLI commands of this layer (filled in by the layer's owner)."""
+"""``drift-data map``: occupancy grid, cost grid and map_server exports per bag."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import typer
+
+from pipeline.cliutil import handle_errors, info
+from pipeline.config import DEFAULT_PARAMS, from_section, section
+from pipeline.errors import InputNotFoundError
+from pipeline.io.extracted import extract_folders
+
+
+@handle_errors
+def map_cmd(
+    register_root: Path = typer.Argument(
+        Path("register"), help="The output root of 'drift-data register'."
+    ),
+    extract: Path = typer.Option(
+        Path("extract"), "--extract", help="The extract root (scans are read from there)."
+    ),
+    out: Path = typer.Option(Path("map"), "--out", help="Output root (one folder per bag)."),
+    ground_truth: Path | None = typer.Option(
+        None,
+        "--ground-truth",
+        help="Folder of <source stem>.occupancy.npz true layouts; adds precision/recall.",
+    ),
+    force: bool = typer.Option(False, "--force", help="Recompute even if inputs are unchanged."),
+    params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
+) -> None:
+    """Occupancy (npz, map_server pgm+yaml, png), report.json and summary.json."""
+    from pipeline.grids.mapping import MapConfig, build_map, check_inputs, write_summary
+
+    # a missing default params.yaml means all defaults; a missing --params FILE is an error
+    cfg = from_section(MapConfig, section("map", None if params == DEFAULT_PARAMS else params))
+    if ground_truth is not None and not ground_truth.is_dir():
+        raise InputNotFoundError(
+            f"{ground_truth}: no such ground-truth folder; pass --ground-truth DIR"
+        )
+    folders = extract_folders(extract)
+    for folder in folders:  # refuse (motion, points, registration) before anything is written
+        check_inputs(folder, register_root)
+    reports: list[dict[str, Any]] = []
+    for folder in folders:
+        report, ran = build_map(folder, register_root, out, cfg, ground_truth, force=force)
+        reports.append(report)
+        c = report["cells"]
+        line = f"{folder.bag_id}: {'mapped' if ran else 'unchanged, skipped'}"
+        line += f" (free {c['free']}, occupied {c['occupied']}, unknown {c['unknown']} cells)"
+        if "vs_truth" in report:
+            vt = report["vs_truth"]
+            line += f"; precision {vt['precision']:.3f}, recall {vt['recall']:.3f}"
+        info(line)
+    write_summary(out, reports)
 
 
 def register(app: typer.Typer) -> None:
     """Add this layer's commands to ``app``."""
+    app.command("map")(map_cmd)

@@ -43,7 +43,7 @@ class OccupancyMap:
     def world_to_cell(self, xy: np.ndarray) -> np.ndarray:
         """(…, 2) world xy -> (…, 2) integer (iy, ix); may lie outside the grid."""
         ij = np.floor((np.asarray(xy, dtype=np.float64) - self.origin) / self.resolution)
-        return ij[..., ::-1].astype(np.int64)
+        return np.asarray(ij[..., ::-1].astype(np.int64))
 
     def cell_to_world(self, iyx: np.ndarray) -> np.ndarray:
         """(…, 2) (iy, ix) -> (…, 2) world xy of the cell centres."""
@@ -56,17 +56,16 @@ class OccupancyMap:
         return (iyx[..., 0] >= 0) & (iyx[..., 0] < h) & (iyx[..., 1] >= 0) & (iyx[..., 1] < w)
 
     def save(self, path: Path) -> None:
-        with atomic_path(Path(path)) as tmp:
-            with tmp.open("wb") as fh:
-                np.savez_compressed(
-                    fh,
-                    grid=self.grid.astype(np.uint8),
-                    lethal=self.lethal.astype(bool),
-                    cost=self.cost.astype(np.float32),
-                    origin=np.asarray(self.origin, dtype=np.float64),
-                    resolution=np.float64(self.resolution),
-                    inflation_m=np.float64(self.inflation_m),
-                )
+        with atomic_path(Path(path)) as tmp, tmp.open("wb") as fh:
+            np.savez_compressed(
+                fh,
+                grid=self.grid.astype(np.uint8),
+                lethal=self.lethal.astype(bool),
+                cost=self.cost.astype(np.float32),
+                origin=np.asarray(self.origin, dtype=np.float64),
+                resolution=np.float64(self.resolution),
+                inflation_m=np.float64(self.inflation_m),
+            )
 
     @classmethod
     def load(cls, path: Path) -> OccupancyMap:

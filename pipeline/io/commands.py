@@ -1,9 +1,97 @@
-"""CLI commands of this layer (filled in by the layer's owner)."""
+"""``drift-data extract``: bags -> ``OUT/<bag_id>/`` tables (see :mod:`pipeline.io.extract`)."""
 
 from __future__ import annotations
 
+import glob
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 import typer
+
+from pipeline.cliutil import handle_errors, info, progress, warn
+from pipeline.config import DEFAULT_PARAMS, from_section, load_params
+from pipeline.errors import InputNotFoundError
+from pipeline.io.extract import ExtractConfig, extract_bag
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
+
+DEFAULT_OUT = Path("extract")
+
+
+def resolve_bags(bags: list[Path], params: dict[str, object], params_path: Path) -> list[Path]:
+    """The bags named on the command line, else the ``bags:`` globs of params.yaml.
+
+    Raises:
+        InputNotFoundError: Neither gives a bag.
+    """
+    if bags:
+        return list(bags)
+    patterns = params.get("bags") or []
+    if isinstance(patterns, str):
+        patterns = [patterns]
+    if not isinstance(patterns, list):
+        raise InputNotFoundError(f"{params_path}: 'bags:' must be a list of paths or globs")
+    found: list[Path] = []
+    for pattern in patterns:
+        # a glob of params.yaml may be absolute or relative to the working directory
+        matches = sorted(glob.glob(str(pattern)))  # noqa: PTH207
+        found += [Path(m) for m in matches]
+    if not found:
+        raise InputNotFoundError(
+            f"{params_path}: no bag matches 'bags: {patterns}'; pass BAG arguments, fix the "
+            "globs, or run 'drift-data simulate' first"
+        )
+    return found
+
+
+@handle_errors
+def extract_cmd(
+    bags: list[Path] = typer.Argument(
+        None, help="ROS1 .bag, ROS2 bag folder or .mcap; default: the 'bags:' list of params.yaml."
+    ),
+    out: Path = typer.Option(DEFAULT_OUT, "--out", help="Folder that receives OUT/<bag_id>/."),
+    lidar_topic: str | None = typer.Option(None, "--lidar-topic", help="PointCloud2 topic."),
+    odom_topic: str | None = typer.Option(None, "--odom-topic", help="Odometry or TF topic."),
+    msg_dir: Path | None = typer.Option(
+        None, "--msg-dir", help="Folder of .msg files for ROS2 bags without type definitions."
+    ),
+    force: bool = typer.Option(False, "--force", help="Redo even if the output is up to date."),
+    params: Path = typer.Option(DEFAULT_PARAMS, "--params", help="params.yaml to read."),
+) -> None:
+    """Extract LiDAR scans, odometry and static TF of each bag into Parquet tables.
+
+    Prints one output folder per bag on stdout. Exit codes: 3 missing path, 4 not a
+    bag / zero-byte / truncated / unknown serialization, 5 missing type definitions
+    (use --msg-dir), 6 empty bag or no PointCloud2 topic.
+    """
+    all_params = load_params(params if params != DEFAULT_PARAMS or params.exists() else None)
+    section = all_params.get("extract")
+    cfg = from_section(
+        ExtractConfig,
+        section if isinstance(section, dict) else None,
+        lidar_topic=lidar_topic,
+        odom_topic=odom_topic,
+        msg_dir=str(msg_dir) if msg_dir is not None else None,
+    )
+    for bag in resolve_bags(bags or [], all_params, params):
+        with progress() as bar:
+            task = bar.add_task(f"extract {bag.name}", total=None)
+
+            def step(done: int, total: int, bar: Progress = bar, task: TaskID = task) -> None:
+                bar.update(task, completed=done, total=total)
+
+            result = extract_bag(bag, out, cfg, force=force, on_progress=step)
+        if result.skipped:
+            info(f"{bag}: up to date ({result.out_dir}); --force redoes it")
+        else:
+            for w in result.manifest.get("warnings", []):
+                warn(f"{bag}: {w}")
+            n = result.manifest["extracted"]
+            info(f"{bag}: {n['scans']} scans, {n['odom']} odom rows -> {result.out_dir}")
+        typer.echo(str(result.out_dir))
 
 
 def register(app: typer.Typer) -> None:
     """Add this layer's commands to ``app``."""
+    app.command("extract")(extract_cmd)

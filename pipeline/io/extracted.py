@@ -6,7 +6,9 @@ log has no motion source), ``tf_static.json``.
 
 ``tf_static.json`` is a list of transforms
 ``{"parent": str, "child": str, "translation": [x, y, z], "rotation": [qx, qy, qz, qw]}``
-with frame ids normalized (no leading ``/``).
+with frame ids normalized (no leading ``/``). Extraction also writes an informational
+``"source"`` key per transform (``/tf_static``, or ``/tf (constant)`` for a /tf edge
+that never moves); readers ignore it.
 """
 
 from __future__ import annotations
@@ -53,7 +55,10 @@ class StaticTransform:
 
 def list_column(table: Any, name: str, dtype: type = np.float32) -> np.ndarray:
     """The flat values of a list column as numpy, without a Python loop per element."""
-    col = table.column(name).combine_chunks()
+    col = table.column(name)
+    # a Table gives a ChunkedArray, a RecordBatch (iter_batches) a plain Array
+    if hasattr(col, "combine_chunks"):
+        col = col.combine_chunks()
     return np.asarray(pc.list_flatten(col).to_numpy(zero_copy_only=False), dtype=dtype)
 
 

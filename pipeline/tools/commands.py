@@ -1,9 +1,98 @@
-"""CLI commands of this layer (filled in by the layer's owner)."""
+"""``drift-data validate``, ``stats`` and ``show``: the tools to trust a dataset."""
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path  # noqa: TC003 (typer resolves the annotations at runtime)
+
 import typer
+
+from pipeline.atomic import write_bytes
+from pipeline.cliutil import err_console, handle_errors, info, warn
+from pipeline.config import from_section, section
+from pipeline.errors import ValidationError
+from pipeline.mining.metrics import ChallengeThresholds
+from pipeline.tools.show import find_sample, render_sample
+from pipeline.tools.stats import dataset_stats, print_stats
+from pipeline.tools.validate import SplitSettings, validate_dataset
+
+DATASET_ARG = typer.Argument(..., help="Dataset folder (meta/, train/, test/, challenge/).")
+PARAMS_OPT = typer.Option(None, "--params", help="params.yaml (default: ./params.yaml).")
+
+
+@handle_errors
+def validate_cmd(
+    dataset: Path = DATASET_ARG,
+    labels: Path | None = typer.Option(
+        None,
+        "--labels",
+        help="labels/ root: anchor poses for the split check when the shards lack them.",
+    ),
+    block_m: float | None = typer.Option(
+        None, "--block-m", help="Split block size in m (default: info.json, params split, 50)."
+    ),
+    split_by: str | None = typer.Option(
+        None, "--split-by", help="block or bag (default: info.json, params split)."
+    ),
+    params: Path | None = PARAMS_OPT,
+) -> None:
+    """Check schemas, shapes, values, waypoints, the split and meta files; exit 8 on problems."""
+    th = from_section(ChallengeThresholds, section("challenge", params))
+    # flags beat info.json, which beats the params' split section
+    split_params = section("split", params)
+    settings = SplitSettings(
+        by=split_by,
+        block_m=block_m,
+        labels=labels,
+        fallback={k: split_params[k] for k in ("by", "block_m") if k in split_params},
+    )
+    report = validate_dataset(dataset, th, settings)
+    for note in report.notes:
+        warn(note)
+    if not report.ok:
+        # one line per problem, then the summary line from the error handler
+        for problem in report.problems:
+            sys.stderr.write(f"problem: {problem}\n")
+        raise ValidationError(
+            f"{dataset}: {len(report.problems)} problem(s) found; fix the files listed "
+            "or rebuild the dataset with 'drift-data shard --force'"
+        )
+    rows = ", ".join(f"{k} {v}" for k, v in report.rows.items())
+    info(f"{dataset}: valid ({rows} rows)")
+
+
+@handle_errors
+def stats_cmd(
+    dataset: Path = DATASET_ARG,
+    as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout instead of tables."),
+) -> None:
+    """Counts per split and bag, and distributions of metrics, goal distances and points."""
+    stats = dataset_stats(dataset)
+    if as_json:
+        typer.echo(json.dumps(stats, indent=2, sort_keys=True))
+        return
+    from rich.console import Console
+
+    print_stats(stats, Console())
+
+
+@handle_errors
+def show_cmd(
+    dataset: Path = DATASET_ARG,
+    sample_id: str = typer.Argument(..., help="The sample_id to draw."),
+    png: Path = typer.Option(..., "--png", help="Output PNG path."),
+    params: Path | None = PARAMS_OPT,
+) -> None:
+    """Bird's-eye PNG of one sample: 3 LiDAR frames, GT and expert paths, goals, challenge flags."""
+    th = from_section(ChallengeThresholds, section("challenge", params))
+    split, row = find_sample(dataset, sample_id)
+    write_bytes(png, render_sample(split, row, th))
+    err_console.print(f"wrote {png} ({split})")
 
 
 def register(app: typer.Typer) -> None:
     """Add this layer's commands to ``app``."""
+    app.command("validate")(validate_cmd)
+    app.command("stats")(stats_cmd)
+    app.command("show")(show_cmd)

@@ -1,0 +1,178 @@
+"""Recurrent Denoising Generator: the Graph-Conditioned Time-Aware GRU (paper §IV-C, Alg. 2).
+
+Shapes: ``x_t: B,16,2 (normalized) · t: B · enc: SceneEncoding · c_target: B,2 (normalized)
+→ x0_hat: B,16,2 (normalized)``.
+
+Per diffusion step the cell runs over the 16 waypoints in order. At waypoint m:
+
+- sparse cross-attention: query ``MLP_Q(h_{m-1})``, keys/values ``MLP_K/V(E_node)`` of the
+  ``k_env`` nodes nearest (xy) to the current noisy waypoint ``x_m`` → ``d_m``;
+- ``x_in = PointEmbed(x_m) + TargetProj(c_target)``;
+- ``c_cond = fuse(c_target, c_env, t_embed)``;
+- every gate (z, r, h̃) gets ``W x_in + U h + V d_m + C c_cond``;
+- ``ŵ_m⁰ = MLP_out(h_m)``.
+
+Everything that does not depend on ``h`` (the kNN sets, the K/V projections, the ``W x_in``
+and ``C c_cond`` terms of all 16 steps) is computed once, batched, before the recurrence;
+the loop itself is only the ``U h``/attention part, which keeps batch-1 CPU latency low.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+from torch import nn
+
+from drift.models.base import Denoiser
+from drift.models.ssp import gather_nodes
+
+if TYPE_CHECKING:
+    from drift.models.base import SceneEncoding
+
+_MASKED = -1e9
+
+
+@dataclass
+class GTGRUConfig:
+    """Hyper-parameters of the GTGRU denoiser.
+
+    Attributes:
+        hidden: GRU state size.
+        attn_dim: query/key/value size of the sparse cross-attention.
+        k_env: nodes attended per waypoint.
+        t_dim: size of the diffusion-time embedding.
+        use_attention: False removes d_m (the ``attention`` ablation).
+        target_anchor: add the straight line from the origin to c_target to MLP_out(h_m),
+            so the cell predicts the deviation from it (False: the paper's plain output).
+    """
+
+    hidden: int = 64
+    attn_dim: int = 64
+    k_env: int = 16
+    t_dim: int = 32
+    use_attention: bool = True
+    target_anchor: bool = True
+
+
+def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal embedding of integer steps: (B,) → (B, dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10_000.0) * torch.arange(half, device=t.device) / half)
+    args = t.float().unsqueeze(1) * freqs.unsqueeze(0)
+    return torch.cat([torch.sin(args), torch.cos(args)], dim=1)
+
+
+def nearest_nodes(
+    query_xy: torch.Tensor, node_xyz: torch.Tensor, node_mask: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The k nodes nearest (xy) to every query: indices (B, M, k) and validity (B, M, k)."""
+    d = torch.cdist(query_xy, node_xyz[..., :2])
+    d = d.masked_fill(~node_mask.unsqueeze(1), float("inf"))
+    kk = min(k, d.shape[2])
+    dist, idx = torch.topk(d, kk, dim=2, largest=False)
+    return idx, torch.isfinite(dist)
+
+
+class GTGRUDenoiser(Denoiser):
+    """RDG: the GTGRU cell unrolled over the horizon, predicting x0.
+
+    Args:
+        cfg: the denoiser's hyper-parameters.
+        node_dim: D of ``enc.nodes``.
+        env_dim: size of ``enc.c_env``.
+    """
+
+    traj_lo: torch.Tensor
+    traj_hi: torch.Tensor
+
+    def __init__(self, cfg: GTGRUConfig, node_dim: int, env_dim: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        h = cfg.hidden
+        self.t_mlp = nn.Sequential(nn.Linear(cfg.t_dim, h), nn.GELU(), nn.Linear(h, h))
+        self.target_enc = nn.Sequential(nn.Linear(2, h), nn.GELU(), nn.Linear(h, h))
+        self.fuse = nn.Sequential(nn.Linear(2 * h + env_dim, h), nn.GELU(), nn.Linear(h, h))
+        self.point_embed = nn.Sequential(nn.Linear(2, h), nn.GELU(), nn.Linear(h, h))
+        self.target_proj = nn.Linear(2, h)
+        self.h0 = nn.Linear(h, h)
+        # W (input) and C (condition) of the three gates, stacked: z, r, h̃
+        self.w_x = nn.Linear(h, 3 * h)
+        self.c_c = nn.Linear(h, 3 * h, bias=False)
+        self.u_zr = nn.Linear(h, 2 * h, bias=False)
+        self.u_h = nn.Linear(h, h, bias=False)
+        if cfg.use_attention:
+            self.q = nn.Linear(h, cfg.attn_dim)
+            self.k = nn.Linear(node_dim, cfg.attn_dim)
+            self.v = nn.Linear(node_dim, cfg.attn_dim)
+            self.v_d = nn.Linear(cfg.attn_dim, 3 * h, bias=False)
+        self.out = nn.Sequential(nn.Linear(h, h), nn.GELU(), nn.Linear(h, 2))
+        # position normalizer (metres ↔ normalized) for the kNN query; set by the planner
+        self.register_buffer("traj_lo", torch.full((2,), -1.0))
+        self.register_buffer("traj_hi", torch.full((2,), 1.0))
+
+    def set_position_scale(self, lo: torch.Tensor, hi: torch.Tensor) -> None:
+        """Tell the denoiser how normalized waypoints map to metres (for the kNN)."""
+        self.traj_lo.copy_(lo)
+        self.traj_hi.copy_(hi)
+
+    def condition(
+        self, t: torch.Tensor, enc: SceneEncoding, c_target: torch.Tensor
+    ) -> torch.Tensor:
+        """c_cond = fuse(c_target, c_env, t_embed): (B, hidden)."""
+        t_emb = self.t_mlp(timestep_embedding(t, self.cfg.t_dim))
+        cond: torch.Tensor = self.fuse(
+            torch.cat([self.target_enc(c_target), enc.c_env, t_emb], dim=-1)
+        )
+        return cond
+
+    def forward(
+        self, x_t: torch.Tensor, t: torch.Tensor, enc: SceneEncoding, c_target: torch.Tensor
+    ) -> torch.Tensor:
+        b, m, _ = x_t.shape
+        hsz = self.cfg.hidden
+        cond = self.condition(t, enc, c_target)
+        x_in = self.point_embed(x_t) + self.target_proj(c_target).unsqueeze(1)
+        pre = self.w_x(x_in) + self.c_c(cond).unsqueeze(1)  # B, M, 3H
+        if self.cfg.use_attention:
+            xy = (x_t + 1.0) * 0.5 * (self.traj_hi - self.traj_lo) + self.traj_lo
+            idx, valid = nearest_nodes(xy, enc.node_xyz, enc.node_mask, self.cfg.k_env)
+            keys = gather_nodes(self.k(enc.nodes), idx)  # B, M, k, A
+            vals = gather_nodes(self.v(enc.nodes), idx)
+            scale = 1.0 / math.sqrt(self.cfg.attn_dim)
+            any_valid = valid.any(dim=2, keepdim=True)  # B, M, 1
+        h = torch.tanh(self.h0(cond))
+        outs = []
+        for i in range(m):
+            g = pre[:, i]
+            if self.cfg.use_attention:
+                q = self.q(h)  # B, A
+                score = (keys[:, i] @ q.unsqueeze(-1)).squeeze(-1) * scale  # B, k
+                # finite fill: an all-masked row must not put NaN into the backward pass
+                score = score.masked_fill(~valid[:, i], _MASKED)
+                alpha = torch.softmax(score, dim=-1)
+                alpha = torch.where(any_valid[:, i], alpha, torch.zeros_like(alpha))
+                d = (alpha.unsqueeze(1) @ vals[:, i]).squeeze(1)  # B, A
+                g = g + self.v_d(d)
+            zr = self.u_zr(h)
+            z = torch.sigmoid(g[:, :hsz] + zr[:, :hsz])
+            r = torch.sigmoid(g[:, hsz : 2 * hsz] + zr[:, hsz:])
+            h_tilde = torch.tanh(g[:, 2 * hsz :] + self.u_h(r * h))
+            h = (1 - z) * h + z * h_tilde
+            outs.append(h)
+        x0: torch.Tensor = self.out(torch.stack(outs, dim=1))
+        if self.cfg.target_anchor:
+            x0 = x0 + self.anchor(c_target, m)
+        return x0
+
+    def anchor(self, c_target: torch.Tensor, m: int) -> torch.Tensor:
+        """The straight line origin → target in normalized units: (B, m, 2).
+
+        Normalization is affine per channel, so the line stays straight; it starts at the
+        normalized origin (not at 0).
+        """
+        origin = -1.0 - 2.0 * self.traj_lo / (self.traj_hi - self.traj_lo)
+        s = torch.arange(1, m + 1, device=c_target.device, dtype=c_target.dtype) / m
+        return origin + s.view(1, m, 1) * (c_target.unsqueeze(1) - origin)

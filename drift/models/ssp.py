@@ -1,0 +1,229 @@
+"""Structured Scene Perception (SSP): the LiDAR cloud as a latent graph (paper §IV-B, Alg. 1).
+
+Shapes: ``points: B,N,3 · points_mask: B,N · vel_hist: B,10,2 (normalized) →
+nodes: B,Nn,D · node_xyz: B,Nn,3 · node_mask: B,Nn · c_env: B,D_env``.
+
+Implementation choice: dense batched torch, not torch_geometric. The graphs are small
+(at most ``max_nodes`` nodes per sample, k = 8), so a padded ``(B, Nn, Nn)`` distance
+matrix plus ``topk`` builds every kNN graph of the batch in one kernel, and the edge MLP
+runs on one ``(B, Nn, k, 2D)`` tensor. torch_geometric is not installed here; its sparse
+scatter path would need a flattened ``edge_index`` (``B·Nn·k`` rows) and a
+``batch`` vector, which on CPU at these sizes buys nothing over the dense
+``topk``/``gather`` and costs an extra dependency. Measured on this 2-core CPU with the
+quick preset (B = 1, 256 nodes), the whole encoder runs in about 2 ms.
+
+Node cap: when a cloud has more than ``max_nodes`` occupied voxels, the nodes nearest to
+the robot (xy distance) are kept. The plan spans at most 15 m of a 30 m cloud, so the far
+half of the scene matters least; the choice is deterministic (no RNG at eval) and costs
+one sort, whereas farthest-point sampling needs ``max_nodes`` sequential steps, which on
+batch 1 alone would eat most of the 30 ms latency budget.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+from torch import nn
+
+from drift.models.base import SceneEncoder, SceneEncoding
+
+if TYPE_CHECKING:
+    from drift.models.base import Batch
+
+# Voxel integer coordinates are offset and packed into one int64 key, 16 bits per axis
+# (+-6.5 km at 0.2 m, far beyond the 30 m crop; outliers are clamped to the edge) and the
+# batch index above them (up to 2^15 samples per batch).
+_KEY_BITS = 16
+_KEY_OFFSET = 1 << (_KEY_BITS - 1)
+_KEY_MAX = (1 << _KEY_BITS) - 1
+
+
+@dataclass
+class SSPConfig:
+    """Hyper-parameters of the SSP encoder.
+
+    Attributes:
+        voxel_m: voxel edge of the node grid (paper: 0.2 m).
+        max_nodes: node cap per sample (nearest to the robot kept).
+        k: neighbours of the kNN graph (paper: 8).
+        hidden: width of every EdgeConv layer.
+        layers: number of stacked EdgeConv layers.
+        vel_channels: channels of the velocity 1D-CNN.
+        env_dim: size of c_env.
+        coord_scale_m: node coordinates are divided by this before entering the network.
+        density_scale: log1p(points per voxel) is divided by this.
+    """
+
+    voxel_m: float = 0.2
+    max_nodes: int = 256
+    k: int = 8
+    hidden: int = 64
+    layers: int = 3
+    vel_channels: int = 32
+    env_dim: int = 128
+    coord_scale_m: float = 15.0
+    density_scale: float = 3.0
+
+
+def voxelize(
+    points: torch.Tensor, mask: torch.Tensor, voxel_m: float, max_nodes: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Batched voxel grid: one node per occupied voxel, centroid and point count.
+
+    Args:
+        points: (B, N, 3) metres.
+        mask: (B, N) bool, True for real points.
+        voxel_m: voxel edge in metres.
+        max_nodes: cap on nodes per sample; the nearest to the origin (xy) are kept.
+
+    Returns:
+        ``centroid (B, Nn, 3)``, ``count (B, Nn)`` float, ``node_mask (B, Nn)`` bool, where
+        ``Nn = min(max_nodes, most voxels in any sample)`` (at least 1).
+    """
+    b, n, _ = points.shape
+    device = points.device
+    if n == 0 or not bool(mask.any()):
+        return (
+            points.new_zeros(b, 1, 3),
+            points.new_zeros(b, 1),
+            torch.zeros(b, 1, dtype=torch.bool, device=device),
+        )
+    ijk = (torch.floor(points / voxel_m).to(torch.int64) + _KEY_OFFSET).clamp(0, _KEY_MAX)
+    key = (ijk[..., 0] << (2 * _KEY_BITS)) | (ijk[..., 1] << _KEY_BITS) | ijk[..., 2]
+    # The batch index is the most significant part, so unique() sorts voxels by sample.
+    bidx = torch.arange(b, device=device).unsqueeze(1).expand(b, n)
+    key = key + (bidx << (3 * _KEY_BITS))
+    flat_key = key[mask]
+    flat_pts = points[mask]
+    uniq, inverse = torch.unique(flat_key, return_inverse=True)
+    nv = uniq.shape[0]
+    sums = torch.zeros(nv, 3, dtype=points.dtype, device=device)
+    sums.index_add_(0, inverse, flat_pts)
+    counts = torch.zeros(nv, dtype=points.dtype, device=device)
+    counts.index_add_(0, inverse, torch.ones_like(flat_pts[:, 0]))
+    cent = sums / counts.unsqueeze(1)
+    vb = uniq >> (3 * _KEY_BITS)
+    # Order voxels by (sample, xy distance) so the first max_nodes of each sample are kept.
+    dist = torch.linalg.vector_norm(cent[:, :2], dim=1)
+    dist_rank = torch.argsort(dist)
+    order = dist_rank[torch.argsort(vb[dist_rank], stable=True)]
+    vb, cent, counts = vb[order], cent[order], counts[order]
+    per_sample = torch.bincount(vb, minlength=b)
+    starts = torch.cumsum(per_sample, 0) - per_sample
+    slot = torch.arange(nv, device=device) - starts[vb]
+    nn_ = max(1, min(max_nodes, int(per_sample.max())))
+    keep = slot < nn_
+    out_c = points.new_zeros(b, nn_, 3)
+    out_n = points.new_zeros(b, nn_)
+    out_m = torch.zeros(b, nn_, dtype=torch.bool, device=device)
+    out_c[vb[keep], slot[keep]] = cent[keep]
+    out_n[vb[keep], slot[keep]] = counts[keep]
+    out_m[vb[keep], slot[keep]] = True
+    return out_c, out_n, out_m
+
+
+def knn_indices(feat: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tensor:
+    """Indices (B, Nn, k) of each node's k nearest valid nodes (itself included).
+
+    Where a sample has fewer than k valid nodes, the missing neighbours point at the
+    node itself, which leaves the EdgeConv max unchanged (its edge term is zero).
+    """
+    b, nn_, _ = feat.shape
+    d = torch.cdist(feat, feat)
+    d = d.masked_fill(~mask.unsqueeze(1), float("inf"))
+    kk = min(k, nn_)
+    dist, idx = torch.topk(d, kk, dim=2, largest=False)
+    self_idx = torch.arange(nn_, device=feat.device).view(1, nn_, 1).expand(b, nn_, kk)
+    idx = torch.where(torch.isfinite(dist), idx, self_idx)
+    if kk < k:
+        idx = torch.cat([idx, self_idx[..., :1].expand(b, nn_, k - kk)], dim=2)
+    return idx
+
+
+def gather_nodes(h: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``h[b, idx[b, ...]]`` for ``h: (B, Nn, D)`` and ``idx: (B, ...)`` → ``(B, ..., D)``."""
+    b, nn_, d = h.shape
+    offs = (torch.arange(b, device=h.device) * nn_).view(b, *([1] * (idx.dim() - 1)))
+    return h.reshape(b * nn_, d)[(idx + offs).reshape(-1)].reshape(*idx.shape, d)
+
+
+class EdgeConv(nn.Module):
+    """h_i ← max_j MLP(h_i ⊕ (h_j − h_i)) over the kNN neighbourhood of i."""
+
+    def __init__(self, d_in: int, d_out: int) -> None:
+        super().__init__()
+        self.mlp = nn.Sequential(
+            nn.Linear(2 * d_in, d_out), nn.LayerNorm(d_out), nn.GELU(), nn.Linear(d_out, d_out)
+        )
+
+    def forward(self, h: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        hj = gather_nodes(h, idx)  # B, Nn, k, D
+        hi = h.unsqueeze(2).expand_as(hj)
+        out: torch.Tensor = self.mlp(torch.cat([hi, hj - hi], dim=-1)).amax(dim=2)
+        return out
+
+
+class VelocityCNN(nn.Module):
+    """1D-CNN over the (normalized) velocity history: (B, 10, 2) → (B, C)."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv1d(2, channels, 3, padding=1),
+            nn.GELU(),
+            nn.Conv1d(channels, channels, 3, padding=1),
+            nn.GELU(),
+        )
+        self.out_dim = 2 * channels
+
+    def forward(self, vel: torch.Tensor) -> torch.Tensor:
+        f = self.net(vel.transpose(1, 2))  # B, C, T
+        # newest frame (last) plus a global max: recent motion matters most
+        return torch.cat([f[..., -1], f.amax(dim=-1)], dim=-1)
+
+
+class SSPEncoder(SceneEncoder):
+    """Voxel graph + dynamic EdgeConv + velocity CNN → ``SceneEncoding`` (goal excluded).
+
+    Reads ``points``, ``points_mask`` (metres) and ``vel_hist`` (normalized by the planner)
+    from the batch; never reads ``goal``.
+    """
+
+    def __init__(self, cfg: SSPConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        dims = [4] + [cfg.hidden] * cfg.layers
+        self.convs = nn.ModuleList(EdgeConv(a, b) for a, b in zip(dims[:-1], dims[1:], strict=True))
+        self.vel = VelocityCNN(cfg.vel_channels)
+        self.fuse = nn.Sequential(
+            nn.Linear(cfg.hidden + self.vel.out_dim, cfg.env_dim),
+            nn.GELU(),
+            nn.Linear(cfg.env_dim, cfg.env_dim),
+        )
+        self.out_dim = cfg.hidden
+        self.env_dim = cfg.env_dim
+
+    def forward(self, batch: Batch) -> SceneEncoding:
+        cfg = self.cfg
+        cent, count, nmask = voxelize(
+            batch["points"], batch["points_mask"], cfg.voxel_m, cfg.max_nodes
+        )
+        feat = torch.cat(
+            [cent / cfg.coord_scale_m, torch.log1p(count).unsqueeze(-1) / cfg.density_scale],
+            dim=-1,
+        )
+        h = feat
+        # first layer: graph in coordinate space; later layers: in feature space (dynamic)
+        idx = knn_indices(cent, nmask, cfg.k)
+        for i, conv in enumerate(self.convs):
+            if i > 0:
+                idx = knn_indices(h, nmask, cfg.k)
+            h = conv(h, idx)
+        h = h * nmask.unsqueeze(-1)
+        pooled = h.masked_fill(~nmask.unsqueeze(-1), float("-inf")).amax(dim=1)
+        c_lidar = torch.where(torch.isfinite(pooled), pooled, torch.zeros_like(pooled))
+        c_vel = self.vel(batch["vel_hist"])
+        c_env = self.fuse(torch.cat([c_lidar, c_vel], dim=-1))
+        return SceneEncoding(nodes=h, node_xyz=cent, node_mask=nmask, c_env=c_env)

@@ -1,0 +1,193 @@
+"""``drift plan``: plans for chosen samples, written as an .mcap for Foxglove.
+
+Per anchor (log time = the sample's ``stamp_ns``), in frame ``base_link`` (the anchor's
+local frame):
+
+- ``/drift/cloud`` sensor_msgs/PointCloud2: the model's input cloud (x, y, z float32);
+- ``/drift/plan`` nav_msgs/Path: the planned waypoints, origin first;
+- ``/drift/gt`` nav_msgs/Path: the A* ground truth, origin first.
+
+Messages are CDR-serialized with the rosbags typestore and written with ``ros2msg``
+schemas by the mcap writer, so any ROS 2 tool or Foxglove can read them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from drift.data import SPLITS, ShardDataset, batch_to, collate_with_ids
+from drift.errors import DataError, DataNotFoundError
+from drift.evaluate import EvalConfig, data_config_for, plot_grid
+from drift.metrics import MetricsConfig
+from drift.models.registry import planner_from_checkpoint
+from drift.train import resolve_device
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+FRAME = "base_link"
+TOPICS = {"cloud": "/drift/cloud", "plan": "/drift/plan", "gt": "/drift/gt"}
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+PATH_TYPE = "nav_msgs/msg/Path"
+_FLOAT32 = 7  # sensor_msgs/PointField FLOAT32
+
+
+def find_samples(
+    shards: Path, ids: Sequence[str], cfg: Any
+) -> list[tuple[ShardDataset, int]]:
+    """Locate each sample id in whichever split holds it."""
+    found: dict[str, tuple[ShardDataset, int]] = {}
+    for split in SPLITS:
+        if not any((Path(shards) / split).glob("*.parquet")):
+            continue
+        ds = ShardDataset(shards, split, cfg)
+        pos = {sid: i for i, sid in enumerate(ds.sample_ids())}
+        for sid in ids:
+            if sid in pos and sid not in found:
+                found[sid] = (ds, pos[sid])
+    missing = [s for s in ids if s not in found]
+    if missing:
+        raise DataError(
+            f"{shards}: no sample with id {', '.join(missing)}; ids are the 'sample_id' "
+            "column of the shards (e.g. from per_sample.parquet of 'drift eval')"
+        )
+    return [found[s] for s in ids]
+
+
+def _stamp(ns: int) -> Any:
+    from rosbags.typesys.stores.ros2_humble import builtin_interfaces__msg__Time as Time
+
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _header(ns: int) -> Any:
+    from rosbags.typesys.stores.ros2_humble import std_msgs__msg__Header as Header
+
+    return Header(stamp=_stamp(ns), frame_id=FRAME)
+
+
+def cloud_msg(xyz: np.ndarray, ns: int) -> Any:
+    """A dense, little-endian x/y/z float32 PointCloud2."""
+    from rosbags.typesys.stores.ros2_humble import sensor_msgs__msg__PointCloud2 as PointCloud2
+    from rosbags.typesys.stores.ros2_humble import sensor_msgs__msg__PointField as PointField
+
+    pts = np.ascontiguousarray(xyz, dtype="<f4").reshape(-1, 3)
+    fields = [PointField(name=n, offset=4 * i, datatype=_FLOAT32, count=1) for i, n in enumerate("xyz")]
+    return PointCloud2(
+        header=_header(ns),
+        height=1,
+        width=len(pts),
+        fields=fields,
+        is_bigendian=False,
+        point_step=12,
+        row_step=12 * len(pts),
+        data=pts.view(np.uint8).reshape(-1),
+        is_dense=True,
+    )
+
+
+def path_msg(traj: np.ndarray, ns: int) -> Any:
+    """A nav_msgs/Path through the origin and the (M, 2) waypoints, headings along it."""
+    from rosbags.typesys.stores.ros2_humble import geometry_msgs__msg__Point as Point
+    from rosbags.typesys.stores.ros2_humble import geometry_msgs__msg__Pose as Pose
+    from rosbags.typesys.stores.ros2_humble import geometry_msgs__msg__PoseStamped as PoseStamped
+    from rosbags.typesys.stores.ros2_humble import geometry_msgs__msg__Quaternion as Quaternion
+    from rosbags.typesys.stores.ros2_humble import nav_msgs__msg__Path as PathMsg
+
+    pts = np.vstack([[0.0, 0.0], np.asarray(traj, dtype=np.float64)])
+    d = np.diff(pts, axis=0)
+    yaw = np.arctan2(d[:, 1], d[:, 0])
+    yaw = np.concatenate([yaw, yaw[-1:]])
+    poses = [
+        PoseStamped(
+            header=_header(ns),
+            pose=Pose(
+                position=Point(x=float(p[0]), y=float(p[1]), z=0.0),
+                orientation=Quaternion(x=0.0, y=0.0, z=float(np.sin(a / 2)), w=float(np.cos(a / 2))),
+            ),
+        )
+        for p, a in zip(pts, yaw, strict=True)
+    ]
+    return PathMsg(header=_header(ns), poses=poses)
+
+
+def write_mcap(path: Path, anchors: Sequence[dict[str, Any]]) -> None:
+    """Write cloud, plan and GT per anchor (dicts with stamp_ns, points, plan, gt)."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from pipeline.atomic import atomic_path
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with atomic_path(Path(path)) as tmp, tmp.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="drift plan")
+        chans = {}
+        for key, typ in (("cloud", CLOUD_TYPE), ("plan", PATH_TYPE), ("gt", PATH_TYPE)):
+            text, _ = store.generate_msgdef(typ, ros_version=2)
+            sid = w.register_schema(name=typ, encoding="ros2msg", data=text.encode())
+            chans[key] = w.register_channel(topic=TOPICS[key], message_encoding="cdr", schema_id=sid)
+        for seq, a in enumerate(sorted(anchors, key=lambda a: int(a["stamp_ns"]))):
+            ns = int(a["stamp_ns"])
+            msgs = {
+                "cloud": (cloud_msg(a["points"], ns), CLOUD_TYPE),
+                "plan": (path_msg(a["plan"], ns), PATH_TYPE),
+                "gt": (path_msg(a["gt"], ns), PATH_TYPE),
+            }
+            for key, (msg, typ) in msgs.items():
+                data = bytes(store.serialize_cdr(msg, typ))
+                w.add_message(chans[key], log_time=ns, data=data, publish_time=ns, sequence=seq)
+        w.finish()
+
+
+def plan(
+    ckpt: Path,
+    shards: Path,
+    ids: Sequence[str],
+    out: Path,
+    cfg: EvalConfig,
+    mcfg: MetricsConfig,
+    png: Path | None = None,
+) -> list[dict[str, Any]]:
+    """Plan the given samples with checkpoint ``ckpt``; write the .mcap (and a PNG)."""
+    if not ids:
+        raise DataError("no sample ids given; pass --samples ID,ID")
+    if not Path(shards).is_dir():
+        raise DataNotFoundError(f"{shards}: shards directory not found; pass the dataset folder")
+    device = resolve_device(cfg.device)
+    planner, meta = planner_from_checkpoint(ckpt, device)
+    rows = [ds[i] for ds, i in find_samples(shards, ids, data_config_for(meta, mcfg))]
+    batch, sids = collate_with_ids(rows)
+    gen = torch.Generator(device=device).manual_seed(cfg.seed)
+    with torch.no_grad():
+        pred = planner.sample(
+            batch_to(batch, device), sampler=cfg.sampler, steps=cfg.steps, generator=gen
+        ).cpu().numpy()
+    anchors = [
+        {
+            "sample_id": sid,
+            "stamp_ns": r["stamp_ns"],
+            "points": r["points"],
+            "obstacles": r["obstacles"],
+            "plan": p,
+            "gt": r["traj"],
+            "goal": r["goal"],
+        }
+        for sid, r, p in zip(sids, rows, pred, strict=True)
+    ]
+    write_mcap(out, anchors)
+    if png is not None:
+        res = {
+            "ids": sids,
+            "points": [a["points"] for a in anchors],
+            "obst": [a["obstacles"] for a in anchors],
+            "gt": np.stack([a["gt"] for a in anchors]),
+            "pred": pred,
+            "goal": np.stack([a["goal"] for a in anchors]),
+        }
+        plot_grid(res, Path(png), len(anchors), f"{meta.get('model')} plans")
+    return anchors

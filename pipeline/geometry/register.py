@@ -1,0 +1,325 @@
+"""The ``register`` stage: one refined base_link pose per scan, and a voxelized map.
+
+Pose per scan = odometry interpolated at the scan stamp (linear + slerp), then,
+when enabled, refined by scan-to-local-map ICP seeded with the previous refined
+pose composed with the odometry increment.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pipeline.atomic import atomic_dir, params_hash, sha256_file, write_json
+from pipeline.cliutil import progress
+from pipeline.config import as_dict
+from pipeline.errors import MissingDataError
+from pipeline.geometry.poses import (
+    SOURCE_EMPTY,
+    SOURCE_GAP,
+    SOURCE_ICP,
+    SOURCE_ODOM,
+    PoseTrack,
+    write_poses,
+)
+from pipeline.geometry.registration import IcpConfig, LocalMapIcp, VoxelMap, write_pcd
+from pipeline.geometry.trajectory_error import ate, find_truth, read_truth
+from pipeline.geometry.transforms import (
+    interpolate_poses,
+    se3,
+    se3_compose,
+    se3_inverse,
+    se3_parts,
+    static_transform,
+    transform_points,
+)
+from pipeline.io.extracted import MANIFEST
+
+if TYPE_CHECKING:
+    from pipeline.io.extracted import ExtractFolder
+
+REPORT = "report.json"
+MAP_PCD = "map.pcd"
+SUMMARY = "summary.json"
+STAGE_VERSION = "1"
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """params.yaml ``register:`` (every knob of the stage, with its default).
+
+    Attributes:
+        icp: refine odometry with scan-to-local-map ICP.
+        voxel_m: voxel size of scans and local map for ICP.
+        map_voxel_m: voxel size of the accumulated ``map.pcd``.
+        max_odom_gap_s: odometry samples further apart than this around a scan
+            stamp mark the scan as a gap (default: one 10 Hz scan period).
+        base_frame: the robot frame odometry reports (child of odom).
+        lidar_frame: overrides the scans' header frame when set.
+        max_correspondence_m: ICP inlier distance.
+        max_iterations: ICP iterations.
+        min_fitness: reject ICP below this inlier fraction.
+        max_rmse_m: reject ICP above this inlier RMSE.
+        max_correction_m: reject ICP moving the guess further than this.
+        max_correction_deg: reject ICP turning the guess more than this.
+        local_map_keyframes: keyframes in the rolling local map.
+        keyframe_dist_m: travel that makes a new keyframe.
+        keyframe_angle_deg: turn that makes a new keyframe.
+        normal_radius_m: normal estimation radius on the local map.
+        normal_max_nn: normal estimation neighbours.
+        max_source_points: ICP uses at most this many (voxelized) scan points.
+        min_range_m: drop returns closer than this (the robot's own body).
+        seed: seed of the source point subsampling.
+    """
+
+    icp: bool = True
+    voxel_m: float = 0.2
+    map_voxel_m: float = 0.1
+    max_odom_gap_s: float = 0.1
+    base_frame: str = "base_link"
+    lidar_frame: str | None = None
+    max_correspondence_m: float = 0.6
+    max_iterations: int = 20
+    min_fitness: float = 0.5
+    max_rmse_m: float = 0.25
+    max_correction_m: float = 0.5
+    max_correction_deg: float = 5.0
+    local_map_keyframes: int = 12
+    keyframe_dist_m: float = 1.0
+    keyframe_angle_deg: float = 10.0
+    normal_radius_m: float = 1.0
+    normal_max_nn: int = 20
+    max_source_points: int = 3000
+    min_range_m: float = 1.0
+    seed: int = 0
+
+    def icp_config(self) -> IcpConfig:
+        return IcpConfig(
+            voxel_m=self.voxel_m,
+            max_correspondence_m=self.max_correspondence_m,
+            max_iterations=self.max_iterations,
+            min_fitness=self.min_fitness,
+            max_rmse_m=self.max_rmse_m,
+            max_correction_m=self.max_correction_m,
+            max_correction_deg=self.max_correction_deg,
+            local_map_keyframes=self.local_map_keyframes,
+            keyframe_dist_m=self.keyframe_dist_m,
+            keyframe_angle_deg=self.keyframe_angle_deg,
+            normal_radius_m=self.normal_radius_m,
+            normal_max_nn=self.normal_max_nn,
+            max_source_points=self.max_source_points,
+            min_range_m=self.min_range_m,
+        )
+
+
+def input_fingerprint(
+    folder: ExtractFolder, cfg: RegisterConfig, truth: Path | None
+) -> dict[str, str]:
+    """What the outputs of one bag depend on (compared on re-runs)."""
+    fp = {
+        "manifest_sha256": sha256_file(folder.path / MANIFEST),
+        "params_hash": params_hash({"register": as_dict(cfg), "stage": STAGE_VERSION}),
+    }
+    if truth is not None:
+        fp["truth_sha256"] = sha256_file(truth)
+    return fp
+
+
+def check_usable(folder: ExtractFolder) -> np.ndarray:
+    """Refuse folders without motion or points; return the per-scan point counts."""
+    folder.require_odometry()
+    n_points = folder.scan_n_points
+    if n_points.shape[0] == 0 or not (n_points > 0).any():
+        raise MissingDataError(
+            f"{folder.path}: all {n_points.shape[0]} scans are empty (no points); "
+            "check the LiDAR topic chosen at extraction ('drift-data extract --lidar-topic TOPIC')"
+        )
+    return n_points
+
+
+def register_bag(
+    folder: ExtractFolder,
+    out_root: Path,
+    cfg: RegisterConfig,
+    truth_dir: Path | None = None,
+    force: bool = False,
+) -> tuple[dict[str, Any], bool]:
+    """Register one extract folder into ``out_root/<bag_id>/``.
+
+    Returns:
+        The bag's report and whether it was (re)computed (False: skipped, unchanged).
+
+    Raises:
+        MissingDataError: no motion source, all scans empty, or no LiDAR extrinsic.
+    """
+    n_points = check_usable(folder)
+    truth_path = find_truth(truth_dir, str(folder.manifest.get("source", "")))
+    fingerprint = input_fingerprint(folder, cfg, truth_path)
+    out_dir = Path(out_root) / folder.bag_id
+    if (
+        not force
+        and (old := _previous_report(out_dir)) is not None
+        and old.get("inputs") == fingerprint
+    ):
+        return old, False
+
+    started, cpu_started = time.perf_counter(), time.process_time()
+    stamps = folder.scan_stamps
+    odom = folder.odom()
+    o_pos = np.stack([odom["x"], odom["y"], odom["z"]], axis=1)
+    o_q = np.stack([odom["qx"], odom["qy"], odom["qz"], odom["qw"]], axis=1)
+    interp = interpolate_poses(odom["stamp_ns"], o_pos, o_q, stamps)
+    gap = ~interp.inside | (interp.gap_s > cfg.max_odom_gap_s)
+
+    n = stamps.shape[0]
+    ref_pos = np.full((n, 3), np.nan)
+    ref_q = np.full((n, 4), np.nan)
+    fitness = np.full(n, np.nan, dtype=np.float32)
+    rmse = np.full(n, np.nan, dtype=np.float32)
+    source = np.empty(n, dtype=object)
+    extrinsics: dict[str, np.ndarray] = {}
+    tf_static = folder.tf_static()
+    icp = LocalMapIcp(cfg.icp_config(), seed=cfg.seed) if cfg.icp else None
+    vmap = VoxelMap(cfg.map_voxel_m)
+    prev_odom: np.ndarray | None = None
+    prev_ref: np.ndarray | None = None
+    n_icp_tried = 0
+
+    with progress() as bar:
+        task = bar.add_task(f"register {folder.bag_id}", total=n)
+        for scan in folder.iter_scans():
+            i = scan.index
+            bar.advance(task)
+            if not interp.inside[i]:
+                source[i] = SOURCE_GAP
+                continue
+            t_odom = se3(interp.position[i], interp.quat[i])
+            guess = (
+                t_odom
+                if prev_odom is None or prev_ref is None
+                else (prev_ref @ se3_inverse(prev_odom) @ t_odom)
+            )
+            pose = guess
+            if gap[i]:
+                source[i] = SOURCE_GAP
+            elif n_points[i] == 0:
+                source[i] = SOURCE_EMPTY
+            else:
+                frame = (cfg.lidar_frame or scan.frame_id).lstrip("/")
+                if frame not in extrinsics:
+                    extrinsics[frame] = static_transform(
+                        tf_static, cfg.base_frame, frame, str(folder.path / "tf_static.json")
+                    )
+                t_base_lidar = extrinsics[frame]
+                source[i] = SOURCE_ODOM
+                if icp is not None:
+                    prepared = icp.prepare(scan.xyz)
+                    res = icp.register(prepared, se3_compose(guess, t_base_lidar))
+                    if np.isfinite(res.fitness):
+                        n_icp_tried += 1
+                    fitness[i], rmse[i] = res.fitness, res.rmse
+                    pose = se3_compose(res.pose, se3_inverse(t_base_lidar))
+                    if res.accepted:
+                        source[i] = SOURCE_ICP
+                vmap.add(transform_points(se3_compose(pose, t_base_lidar), scan.xyz))
+            ref_pos[i], ref_q[i] = se3_parts(pose)
+            prev_odom, prev_ref = t_odom, pose
+    elapsed = time.perf_counter() - started
+    cpu = time.process_time() - cpu_started
+
+    track = PoseTrack(
+        scan_index=np.arange(n, dtype=np.int32),
+        stamp_ns=stamps,
+        position=ref_pos,
+        quat=ref_q,
+        odom_position=interp.position,
+        odom_quat=interp.quat,
+        icp_fitness=fitness,
+        icp_rmse=rmse,
+        source=source,
+    )
+    counts = {
+        s: int(np.sum(source == s)) for s in (SOURCE_ICP, SOURCE_ODOM, SOURCE_GAP, SOURCE_EMPTY)
+    }
+    report: dict[str, Any] = {
+        "bag_id": folder.bag_id,
+        "source": folder.manifest.get("source"),
+        "inputs": fingerprint,
+        "params": as_dict(cfg),
+        "scans": n,
+        "counts": counts,
+        "scans_outside_odometry": int(np.sum(~interp.inside)),
+        "scans_across_odom_gaps": int(np.sum(interp.inside & gap)),
+        "icp": {
+            "enabled": cfg.icp,
+            "tried": n_icp_tried,
+            "accepted": counts[SOURCE_ICP],
+            "acceptance_rate": counts[SOURCE_ICP] / n_icp_tried if n_icp_tried else None,
+            "median_fitness": _nanmedian(fitness),
+            "median_rmse_m": _nanmedian(rmse),
+        },
+        "map_points": len(vmap),
+        # T_base_lidar per LiDAR frame, so later stages move scans exactly as here
+        "extrinsics": {k: v.tolist() for k, v in extrinsics.items()},
+        "base_frame": cfg.base_frame,
+        "seconds": round(elapsed, 3),
+        "scans_per_s": round(n / elapsed, 2) if elapsed > 0 else None,
+        # CPU time of this process (all threads): the figure that does not depend on load
+        "cpu_seconds": round(cpu, 3),
+        "scans_per_cpu_s": round(n / cpu, 2) if cpu > 0 else None,
+    }
+    if truth_path is not None:
+        truth = read_truth(truth_path)
+        report["ground_truth"] = str(truth_path)
+        ok = track.usable
+        report["ate"] = ate(
+            stamps[ok],
+            {"odometry": interp.position[ok], "registered": ref_pos[ok]},
+            truth,
+        )
+    with atomic_dir(out_dir) as tmp:
+        write_poses(tmp / "poses.parquet", track)
+        write_pcd(str(tmp / MAP_PCD), vmap.points())
+        write_json(tmp / REPORT, report)
+    return report, True
+
+
+def _nanmedian(v: np.ndarray) -> float | None:
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else None
+
+
+def _previous_report(out_dir: Path) -> dict[str, Any] | None:
+    path = out_dir / REPORT
+    if not (path.is_file() and (out_dir / "poses.parquet").is_file()):
+        return None
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return data
+
+
+def summarize(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """``register/summary.json``: the per-bag figures DVC tracks as metrics."""
+    bags: dict[str, Any] = {}
+    for r in reports:
+        entry: dict[str, Any] = {
+            "scans": r["scans"],
+            "counts": r["counts"],
+            "icp_acceptance_rate": r["icp"]["acceptance_rate"],
+            "scans_per_s": r["scans_per_s"],
+        }
+        if "ate" in r:
+            entry["ate"] = r["ate"]
+        bags[r["bag_id"]] = entry
+    return {"bags": bags, "n_bags": len(bags)}
+
+
+def write_summary(out_root: Path, reports: list[dict[str, Any]]) -> None:
+    write_json(Path(out_root) / SUMMARY, summarize(reports))

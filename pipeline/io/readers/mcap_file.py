@@ -1,0 +1,158 @@
+"""Standalone ``.mcap`` files, ros1 or ros2 profile, read with mcap's streaming reader.
+
+rosbags' AnyReader refuses ros1-profile MCAP and mcap's indexed reader fails on
+chunk-indexed files whose summary omits repeated channels, so messages are
+always streamed in file order. Topics and counts come from the summary section
+when it is complete, else from one streaming pass. A file cut short (or damaged
+in the middle) yields its readable prefix and records a warning.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, BinaryIO
+
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+
+from pipeline.errors import BagFormatError
+from pipeline.io.readers.base import BagFormat, BagReader, RawMessage, Topic, normalize_msgtype
+from pipeline.io.readers.types import IDL, MSG
+
+if TYPE_CHECKING:
+    from collections.abc import Collection, Generator, Iterator
+    from pathlib import Path
+
+    from mcap.summary import Summary
+
+    from pipeline.io.readers.types import TypeRegistry
+
+MAGIC = b"\x89MCAP0\r\n"
+# MCAP schema encodings whose text rosbags can parse
+SCHEMA_FORMATS = {"ros1msg": MSG, "ros2msg": MSG, "ros2idl": IDL}
+
+
+def _complete_summary(summary: Summary | None) -> bool:
+    if summary is None or summary.statistics is None:
+        return False
+    counts = summary.statistics.channel_message_counts
+    if any(cid not in summary.channels for cid in counts):
+        return False
+    return all(
+        ch.schema_id == 0 or ch.schema_id in summary.schemas for ch in summary.channels.values()
+    )
+
+
+class McapFileReader(BagReader):
+    """One standalone MCAP file (any profile)."""
+
+    format = BagFormat.MCAP
+
+    def __init__(self, path: Path, types: TypeRegistry) -> None:
+        super().__init__(path, types)
+        self._size = path.stat().st_size
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self.profile = ""
+        counts: dict[int, int] | None = None
+        try:
+            with path.open("rb") as fh:
+                reader = make_reader(fh)
+                self.profile = reader.get_header().profile
+                summary = reader.get_summary()
+            if (
+                summary is not None
+                and summary.statistics is not None
+                and _complete_summary(summary)
+            ):
+                self._schemas = dict(summary.schemas)
+                self._channels = dict(summary.channels)
+                counts = dict(summary.statistics.channel_message_counts)
+        except Exception:
+            pass
+        if counts is None:
+            counts = self._scan()
+        self._counts = counts
+        self._topics = self._build_topics()
+
+    def _records(self, fh: BinaryIO) -> Iterator[object]:
+        # The size limit keeps a corrupt length field from allocating gigabytes.
+        return iter(StreamReader(fh, record_size_limit=self._size).records)
+
+    def _scan(self) -> dict[int, int]:
+        counts: dict[int, int] = {}
+        for rec in self._stream():
+            if isinstance(rec, Message):
+                counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+        return counts
+
+    def _stream(self) -> Iterator[object]:
+        """All records in file order, registering schemas and channels as they pass."""
+        seen_any = False
+        with self.path.open("rb") as fh:
+            it = self._records(fh)
+            while True:
+                try:
+                    rec = next(it)
+                except StopIteration:
+                    return
+                except Exception as err:  # mcap raises struct, EOF, CRC, decompression errors
+                    if not seen_any:
+                        raise BagFormatError(
+                            f"{self.path}: not a readable MCAP file ({type(err).__name__}: {err}); "
+                            "check that it is an .mcap log and was copied completely"
+                        ) from err
+                    note = (
+                        f"MCAP stream ends early ({type(err).__name__}: {err}): the file is "
+                        "truncated or corrupt; extracted the readable prefix"
+                    )
+                    if note not in self.warnings:  # the file may be streamed more than once
+                        self.warnings.append(note)
+                    return
+                seen_any = True
+                if isinstance(rec, Schema):
+                    self._schemas.setdefault(rec.id, rec)
+                elif isinstance(rec, Channel):
+                    self._channels.setdefault(rec.id, rec)
+                yield rec
+
+    def _build_topics(self) -> dict[str, Topic]:
+        topics: dict[str, Topic] = {}
+        for cid, ch in sorted(self._channels.items()):
+            schema = self._schemas.get(ch.schema_id)
+            msgtype = normalize_msgtype(schema.name) if schema is not None else ""
+            if schema is not None and schema.encoding in SCHEMA_FORMATS:
+                self.types.add(
+                    msgtype, SCHEMA_FORMATS[schema.encoding], schema.data.decode("utf-8", "replace")
+                )
+            prev = topics.get(ch.topic)
+            count = self._counts.get(cid, 0) + (prev.msgcount if prev else 0)
+            topics[ch.topic] = Topic(ch.topic, msgtype, count, ch.message_encoding)
+        return topics
+
+    @property
+    def topics(self) -> dict[str, Topic]:
+        return self._topics
+
+    def content_files(self) -> list[Path]:
+        return [self.path]
+
+    def messages(self, topics: Collection[str] | None = None) -> Generator[RawMessage, None, None]:
+        wanted = None if topics is None else set(topics)
+        # channel id -> topic to yield, or None to skip
+        ids: dict[int, str | None] = {}
+        for rec in self._stream():
+            if not isinstance(rec, Message):
+                continue
+            if rec.channel_id not in ids:
+                ch = self._channels.get(rec.channel_id)
+                if ch is None:
+                    self.warnings.append(
+                        f"messages on channel {rec.channel_id} (no Channel record) skipped"
+                    )
+                    ids[rec.channel_id] = None
+                    continue
+                ids[rec.channel_id] = ch.topic if wanted is None or ch.topic in wanted else None
+            topic = ids[rec.channel_id]
+            if topic is not None:
+                yield RawMessage(topic, rec.log_time, rec.data)

@@ -1,0 +1,354 @@
+"""Goals and A* labels for a set of anchors on one occupancy map (DESIGN §4).
+
+Sharing. Consecutive anchors of the same split and the same free-space component
+are grouped ``anchors_per_search`` at a time. Each group draws ``goals_per_anchor``
+goals that satisfy the distance rule for every anchor of the group, and one search
+from each goal gives the optimal path from every anchor of the group to it
+(:meth:`GridGraph.paths_to`). With ``anchors_per_search: 1`` each anchor draws its
+own goals, which is the paper's protocol taken literally, at the cost of one search
+per label.
+
+Goals are drawn uniformly in the allowed annulus around the group's first anchor
+(area-uniform radius, uniform angle) and rejected until one is a free cell (grid
+free and not lethal), reachable (same 4-connected passable component as the
+anchors: with corner cutting forbidden this is exactly reachability under the 8-
+connected moves), within the distance rule for every anchor of the group, not in a
+test block for train anchors, and not already used by the group. Rejections are
+counted by reason; ``unreachable`` counts goals re-sampled because no path exists.
+
+A label: the cell path, string-pulled with ``pull_margin_m`` of extra clearance,
+starting at the anchor's exact position, moved to the anchor frame, cut at
+``max_arc_m`` and resampled to ``horizon`` waypoints. The polyline origin → w_1 → …
+→ w_H is checked against the lethal grid every quarter cell; if the pulled path's
+chords fail, the un-pulled cell path is tried, and failing that the label is
+dropped (``label_collides``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy import ndimage
+
+from pipeline.grids.occupancy_map import FREE
+from pipeline.labelling.astar import (
+    GridGraph,
+    arc_lengths,
+    cut_and_resample,
+    path_length_m,
+    polyline_clear,
+    string_pull,
+)
+
+if TYPE_CHECKING:
+    from pipeline.grids.occupancy_map import OccupancyMap
+    from pipeline.labelling.config import LabelConfig
+    from pipeline.labelling.split import BlockSplit
+
+# candidate goals drawn per vectorized batch while rejection sampling
+_DRAW_BATCH = 64
+# string-pull only this multiple of max_arc_m of the raw path (the pulled arc is shorter)
+_PULL_PREFIX = 2.0
+
+
+def to_local(pose: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(…, 2) odom points into the local frame of ``pose`` = (x, y, yaw)."""
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    d = np.asarray(xy, dtype=np.float64) - np.asarray(pose[:2], dtype=np.float64)
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def to_world(pose: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(…, 2) local points of ``pose`` into odom."""
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    p = np.asarray(xy, dtype=np.float64)
+    return np.stack(
+        [pose[0] + c * p[..., 0] - s * p[..., 1], pose[1] + s * p[..., 0] + c * p[..., 1]], axis=-1
+    )
+
+
+@dataclass
+class Labels:
+    """Planned labels (L of them) for a set of anchors.
+
+    Attributes:
+        anchor: (L,) index of the anchor.
+        goal_slot: (L,) which of the anchor's goals (0..goals_per_anchor-1).
+        goal_xy: (L, 2) goal in odom.
+        traj: (L, H, 2) waypoints in the anchor's local frame.
+        astar_length_m: (L,) length of the full cell path to the goal.
+        goal_tries: rejection counts while drawing goals.
+        dropped: labels dropped by reason.
+        searches: number of graph searches.
+    """
+
+    anchor: np.ndarray
+    goal_slot: np.ndarray
+    goal_xy: np.ndarray
+    traj: np.ndarray
+    astar_length_m: np.ndarray
+    goal_tries: Counter[str] = field(default_factory=Counter)
+    dropped: Counter[str] = field(default_factory=Counter)
+    searches: int = 0
+
+
+@dataclass
+class MapContext:
+    """Everything about one map that labelling reuses across anchors."""
+
+    occ: OccupancyMap
+    passable: np.ndarray
+    component: np.ndarray
+    pull_blocked: np.ndarray
+    snap_index: np.ndarray
+    snap_dist_m: np.ndarray
+    graph: GridGraph
+    cost_scale: float
+
+    @classmethod
+    def build(cls, occ: OccupancyMap, cfg: LabelConfig) -> MapContext:
+        passable = ~occ.lethal.astype(bool) & np.isfinite(occ.cost)
+        component, _ = ndimage.label(passable)  # 4-connected: see the module docstring
+        margin = round(cfg.pull_margin_m / occ.resolution)
+        pull_blocked = (
+            ndimage.binary_dilation(~passable, iterations=margin) if margin > 0 else ~passable
+        )
+        dist, index = ndimage.distance_transform_edt(~passable, return_indices=True)
+        finite = occ.cost[passable]
+        # typical cost per cell of travel, to turn a straight distance into a search limit
+        scale = 1.0 + float(np.median(finite)) if finite.size else 1.0
+        return cls(
+            occ=occ,
+            passable=passable,
+            component=component,
+            pull_blocked=pull_blocked,
+            snap_index=np.asarray(index),
+            snap_dist_m=np.asarray(dist) * occ.resolution,
+            graph=GridGraph.build(occ.cost, occ.lethal),
+            cost_scale=scale,
+        )
+
+    def start_cells(self, xy: np.ndarray, snap_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(K, 2) start cells of (K, 2) points (snapped off lethal cells) and (K,) ok flags."""
+        cells = self.occ.world_to_cell(xy)
+        inside = self.occ.inside(cells)
+        c = np.where(inside[:, None], cells, 0)
+        near = self.snap_dist_m[c[:, 0], c[:, 1]] <= snap_radius_m
+        snapped = self.snap_index[:, c[:, 0], c[:, 1]].T
+        ok = inside & near & self.passable[snapped[:, 0], snapped[:, 1]]
+        return np.where(ok[:, None], snapped, -1), ok
+
+
+def finish_label(
+    ctx: MapContext, pose: np.ndarray, cells: np.ndarray, cfg: LabelConfig
+) -> tuple[np.ndarray | None, str]:
+    """String-pull, cut and resample one cell path; None with the reason when it fails."""
+    occ = ctx.occ
+    res = occ.resolution
+    steps = np.linalg.norm(np.diff(cells, axis=0), axis=1) if len(cells) > 1 else np.zeros(0)
+    cum = np.concatenate([[0.0], np.cumsum(steps)]) * res
+    n_prefix = int(np.searchsorted(cum, _PULL_PREFIX * cfg.max_arc_m)) + 1
+    start_cell = occ.world_to_cell(pose[:2])
+    start_in_lethal = bool(
+        not occ.inside(start_cell) or occ.lethal[int(start_cell[0]), int(start_cell[1])]
+    )
+    for pulled in (True, False):
+        prefix = cells[:n_prefix]
+        if pulled:
+            sub = string_pull(prefix, ctx.pull_blocked)
+            if arc_lengths(occ.cell_to_world(sub))[-1] < cfg.max_arc_m and n_prefix < len(cells):
+                sub = string_pull(cells, ctx.pull_blocked)
+        else:
+            sub = cells
+        world = occ.cell_to_world(sub)
+        world[0] = pose[:2]
+        if len(world) == 1:
+            world = np.vstack([world, occ.cell_to_world(sub[-1:])])
+        traj = cut_and_resample(to_local(pose, world), cfg.max_arc_m, cfg.horizon)
+        line = to_world(pose, traj)
+        # a snapped anchor starts inside the inflation: check from its first waypoint
+        check = line if start_in_lethal else np.vstack([pose[None, :2], line])
+        if polyline_clear(occ.lethal, occ.origin, res, check):
+            return traj, ""
+    return None, "label_collides"
+
+
+def _group(order: np.ndarray, keys: np.ndarray, size: int) -> list[np.ndarray]:
+    """Split ``order`` into runs of equal ``keys`` of at most ``size`` elements."""
+    groups: list[np.ndarray] = []
+    if len(order) == 0:
+        return groups
+    k = keys[order]
+    breaks = np.flatnonzero(k[1:] != k[:-1]) + 1
+    for run in np.split(order, breaks):
+        groups.extend(run[i : i + size] for i in range(0, len(run), size))
+    return groups
+
+
+def draw_goal(
+    ctx: MapContext,
+    anchors_xy: np.ndarray,
+    component: int,
+    rmin: float,
+    rmax: float,
+    avoid_test: BlockSplit | None,
+    used: list[tuple[int, int]],
+    rng: np.random.Generator,
+    max_tries: int,
+    tries: Counter[str],
+) -> tuple[int, int] | None:
+    """Rejection-sample one goal cell for a group of anchors (rules in the module docstring)."""
+    occ = ctx.occ
+    drawn = 0
+    centre = anchors_xy[0]
+    while drawn < max_tries:
+        n = min(_DRAW_BATCH, max_tries - drawn)
+        r = np.sqrt(rng.uniform(rmin**2, rmax**2, n))
+        a = rng.uniform(-math.pi, math.pi, n)
+        xy = centre + np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+        cells = occ.world_to_cell(xy)
+        inside = occ.inside(cells)
+        c = np.where(inside[:, None], cells, 0)
+        free = inside & (occ.grid[c[:, 0], c[:, 1]] == FREE) & ctx.passable[c[:, 0], c[:, 1]]
+        reach = free & (ctx.component[c[:, 0], c[:, 1]] == component)
+        centres = occ.cell_to_world(c)
+        d = np.linalg.norm(centres[:, None, :] - anchors_xy[None, :, :], axis=-1)
+        in_range = (d.min(axis=1) >= rmin) & (d.max(axis=1) <= rmax)
+        not_test = ~avoid_test.is_test(centres) if avoid_test is not None else np.ones(n, bool)
+        fresh = np.array([(int(p[0]), int(p[1])) not in used for p in c])
+        checks = (
+            ("not_free", free),
+            ("unreachable", reach),
+            ("out_of_range", in_range),
+            ("in_test_block", not_test),
+            ("duplicate", fresh),
+        )
+        good = free & reach & in_range & not_test & fresh
+        hit = int(np.argmax(good)) if good.any() else n
+        # count each rejected draw before the accepted one under its first failed check
+        for i in range(hit):
+            for name, ok in checks:
+                if not ok[i]:
+                    tries[name] += 1
+                    break
+        drawn += hit + (1 if hit < n else 0)
+        if hit < n:
+            tries["accepted"] += 1
+            return (int(c[hit, 0]), int(c[hit, 1]))
+    tries["exhausted"] += 1
+    return None
+
+
+def plan_labels(
+    ctx: MapContext,
+    pose: np.ndarray,
+    is_test: np.ndarray,
+    split: BlockSplit | None,
+    cfg: LabelConfig,
+    rng: np.random.Generator,
+) -> Labels:
+    """Goals and labels for (K, 3) anchor poses; ``is_test`` (K,) marks test anchors.
+
+    ``split`` (when given) keeps train goals and train labels out of its test blocks.
+    """
+    occ = ctx.occ
+    starts, ok = ctx.start_cells(pose[:, :2], cfg.snap_radius_m)
+    comp = np.where(
+        ok, ctx.component[np.clip(starts[:, 0], 0, None), np.clip(starts[:, 1], 0, None)], 0
+    )
+    dropped: Counter[str] = Counter()
+    if (~ok).any():
+        dropped["anchor_in_obstacle"] += int((~ok).sum()) * cfg.goals_per_anchor
+    tries: Counter[str] = Counter()
+    out_anchor: list[int] = []
+    out_slot: list[int] = []
+    out_goal: list[np.ndarray] = []
+    out_traj: list[np.ndarray] = []
+    out_len: list[float] = []
+    searches = 0
+    margin = max(1.0, cfg.search_margin_m / occ.resolution)
+    order = np.flatnonzero(ok)
+    # group key: split and component, so a group shares one distance rule and one region
+    key = comp * 2 + is_test.astype(np.int64)
+    for grp in _group(order, key, cfg.anchors_per_search):
+        test = bool(is_test[grp[0]])
+        rmin, rmax = (
+            (cfg.test_goal_min_m, cfg.test_goal_max_m)
+            if test
+            else (cfg.train_goal_min_m, cfg.train_goal_max_m)
+        )
+        axy = pose[grp, :2]
+        used: list[tuple[int, int]] = []
+        for slot in range(cfg.goals_per_anchor):
+            goal = draw_goal(
+                ctx,
+                axy,
+                int(comp[grp[0]]),
+                rmin,
+                rmax,
+                None if test else split,
+                used,
+                rng,
+                cfg.max_goal_tries,
+                tries,
+            )
+            if goal is None:
+                dropped["no_goal"] += len(grp)
+                continue
+            used.append(goal)
+            gxy = occ.cell_to_world(np.array(goal))
+            far = float(np.linalg.norm(axy - gxy, axis=1).max()) / occ.resolution
+            limit = cfg.search_limit_factor * ctx.cost_scale * far + margin
+            paths, _ = ctx.graph.paths_to(goal, starts[grp], limit=limit)
+            searches += 1
+            missing = [i for i, p in enumerate(paths) if p is None]
+            if missing:
+                # distances within the limit are exact; search the rest without one
+                again, _ = ctx.graph.paths_to(goal, starts[grp][missing])
+                searches += 1
+                for i, p in zip(missing, again, strict=True):
+                    paths[i] = p
+            for a_idx, cells in zip(grp, paths, strict=True):
+                if cells is None:
+                    dropped["unreachable"] += 1
+                    continue
+                traj, why = finish_label(ctx, pose[a_idx], cells, cfg)
+                if traj is None:
+                    dropped[why] += 1
+                    continue
+                if not test and split is not None:
+                    dense = to_world(pose[a_idx], _densify(traj, occ.resolution))
+                    if split.is_test(dense).any():
+                        dropped["train_label_in_test_block"] += 1
+                        continue
+                out_anchor.append(int(a_idx))
+                out_slot.append(slot)
+                out_goal.append(gxy)
+                out_traj.append(traj)
+                out_len.append(path_length_m(cells, occ.resolution))
+    h = cfg.horizon
+    return Labels(
+        anchor=np.asarray(out_anchor, dtype=np.int64),
+        goal_slot=np.asarray(out_slot, dtype=np.int64),
+        goal_xy=np.asarray(out_goal, dtype=np.float64).reshape(-1, 2),
+        traj=np.asarray(out_traj, dtype=np.float64).reshape(-1, h, 2),
+        astar_length_m=np.asarray(out_len, dtype=np.float64),
+        goal_tries=tries,
+        dropped=dropped,
+        searches=searches,
+    )
+
+
+def _densify(traj: np.ndarray, step: float) -> np.ndarray:
+    """Points every ``step`` metres along origin → waypoints."""
+    p = np.vstack([np.zeros((1, 2)), traj])
+    seg = np.diff(p, axis=0)
+    n = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / step).astype(np.int64), 1)
+    idx = np.repeat(np.arange(len(seg)), n)
+    first = np.concatenate([[0], np.cumsum(n)[:-1]])
+    t = (np.arange(int(n.sum())) - first[idx]) / n[idx]
+    return np.vstack([p[idx] + seg[idx] * t[:, None], p[-1:]])

@@ -1,0 +1,78 @@
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from drift import metrics as M
+
+
+def _line(goal: tuple[float, float], m: int = 16) -> np.ndarray:
+    return M.straight_line(np.array([goal], dtype=float), m)
+
+
+def test_constant_speed_line_has_zero_jerk() -> None:
+    assert np.allclose(M.jerk(_line((8.0, 2.0)), 0.1), 0.0, atol=1e-9)
+    # a constant-acceleration path (x = t^2) has zero third difference too
+    t = np.arange(1, 17, dtype=float)
+    assert np.allclose(M.jerk(np.stack([t**2, 0 * t], -1)[None], 0.1), 0.0, atol=1e-6)
+    # a cubic x = t^3 has Δ³x = 6 everywhere: 6 / dt^3
+    assert np.allclose(M.jerk(np.stack([t**3, 0 * t], -1)[None], 0.5), 6.0 / 0.125)
+
+
+def test_fde_known_offset() -> None:
+    pred = _line((10.0, 0.0))
+    assert np.allclose(M.fde(pred, np.array([[10.0, 0.0]])), 0.0)
+    assert np.allclose(M.fde(pred, np.array([[13.0, 4.0]])), 5.0)
+
+
+def test_length_factor_known_path() -> None:
+    gt = _line((10.0, 0.0))
+    # a detour through (5, 5): length 2 * sqrt(50)
+    via = np.concatenate([_line((5.0, 5.0), 8)[0], (_line((5.0, -5.0), 8)[0] + [5.0, 5.0])])[None]
+    lf = M.length_factor(via, gt)
+    assert np.allclose(lf, 100 * 2 * np.sqrt(50) / 10)
+    assert np.allclose(M.path_length(gt), 10.0)  # origin segment included
+
+
+def test_grazing_point_collides_at_03() -> None:
+    path = _line((10.0, 0.0))
+    obst = [np.array([[5.03, 0.2, 0.5]])]  # 0.2 m from the path, between waypoints
+    assert M.collisions(path, obst, 0.3).tolist() == [True]
+    assert M.collisions(path, [np.array([[5.03, 0.35, 0.5]])], 0.3).tolist() == [False]
+    assert M.collisions(path, [np.zeros((0, 3))], 0.3).tolist() == [False]
+
+
+def test_densify_spacing() -> None:
+    pts = M.densify(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.12]]), 0.05)
+    gaps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert gaps.max() <= 0.05 + 1e-9 and np.allclose(pts[-1], [1.0, 0.12])
+
+
+def test_summary_and_sanity_checks() -> None:
+    goal = np.array([[10.0, 0.0], [10.0, 0.0]])
+    gt = np.stack([_line((5.0, 2.0), 8)[0].tolist() + (_line((5.0, -2.0), 8)[0] + [5, 2]).tolist()] * 2)
+    obst = [np.array([[5.0, 0.0, 0.5]]), np.zeros((0, 3))]
+    cfg = M.MetricsConfig()
+    s = M.sanity_ground_truth(gt, goal, obst, cfg)
+    assert s["FDE"] == 0.0 and s["PCR"] == 0.0 and s["ISR"] == 100.0 and s["n"] == 2
+    assert s["jerk_dt"] == 0.1
+    line = M.sanity_straight_line(gt, goal, obst, cfg)
+    assert line["PCR"] == 50.0 and line["ISR"] == 50.0 and line["LF"] < 100.0
+    with pytest.raises(ValueError, match="no samples"):
+        M.summarize({"fde": np.zeros(0), "lf": np.zeros(0)})
+
+
+def test_obstacle_band() -> None:
+    xyz = np.array([[1, 0, 0.0], [1, 0, 0.5], [1, 0, 3.0]])
+    assert M.obstacle_band(xyz, M.MetricsConfig()).tolist() == [[1, 0, 0.5]]
+
+
+def test_latency_is_the_median() -> None:
+    calls = iter([0.0] * 3 + [0.001, 0.02, 0.001])
+
+    def plan() -> None:
+        time.sleep(next(calls))
+
+    assert 0.001 <= M.latency(plan, runs=3, warmup=3) < 0.015

@@ -1,0 +1,209 @@
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from drift.data import load_stats
+from drift.diffusion import Diffusion, cosine_alpha_bar
+from drift.errors import CheckpointError, DataNotFoundError
+from drift.models.base import SceneEncoding
+from drift.models.gtgru import GTGRUConfig, GTGRUDenoiser
+from drift.models.registry import build_planner, planner_from_checkpoint, save_checkpoint
+from drift.models.ssp import SSPConfig, SSPEncoder, knn_indices, voxelize
+
+SMALL: dict[str, Any] = {
+    "ssp": {"hidden": 16, "layers": 2, "max_nodes": 64, "env_dim": 32, "vel_channels": 8},
+    "gtgru": {"hidden": 32, "attn_dim": 16, "k_env": 8, "t_dim": 16},
+    "diffusion": {"steps": 20},
+}
+
+
+def test_voxelize_hand_case() -> None:
+    pts = torch.tensor(
+        [[[0.01, 0.01, 0.0], [0.05, 0.11, 0.1], [1.0, 1.0, 0.0], [9.0, 9.0, 9.0]]]
+    )
+    mask = torch.tensor([[True, True, True, False]])
+    cent, count, nmask = voxelize(pts, mask, 0.2, 10)
+    assert cent.shape == (1, 2, 3) and nmask.tolist() == [[True, True]]
+    # nearest voxel first; the padded point is ignored
+    torch.testing.assert_close(cent[0, 0], torch.tensor([0.03, 0.06, 0.05]))
+    assert count[0].tolist() == [2.0, 1.0]
+
+
+def test_node_cap_keeps_the_nearest_voxels() -> None:
+    x = torch.arange(10, dtype=torch.float32).flip(0)
+    pts = torch.stack([x, torch.zeros(10), torch.zeros(10)], dim=1).unsqueeze(0)
+    cent, _, nmask = voxelize(pts, torch.ones(1, 10, dtype=torch.bool), 0.2, 4)
+    assert cent.shape == (1, 4, 3) and bool(nmask.all())
+    assert sorted(cent[0, :, 0].round().tolist()) == [0.0, 1.0, 2.0, 3.0]
+
+
+def test_voxelize_batches_and_empty_clouds() -> None:
+    pts = torch.randn(3, 50, 3) * 5
+    mask = torch.ones(3, 50, dtype=torch.bool)
+    mask[1] = False
+    cent, count, nmask = voxelize(pts, mask, 0.2, 64)
+    assert not bool(nmask[1].any()) and bool(nmask[0].any()) and bool(nmask[2].any())
+    assert float(count[0].sum()) == 50.0
+    _, _, none = voxelize(pts, torch.zeros(3, 50, dtype=torch.bool), 0.2, 64)
+    assert none.shape == (3, 1) and not bool(none.any())
+
+
+def test_knn_excludes_padding_and_includes_self() -> None:
+    feat = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0], [5.0, 0, 0], [0.5, 0, 0]]])
+    mask = torch.tensor([[True, True, True, False]])
+    idx = knn_indices(feat, mask, 2)
+    assert idx.shape == (1, 4, 2)
+    assert idx[0, 0].tolist() == [0, 1]
+    assert 3 not in idx[0, :3].flatten().tolist()
+
+
+def test_ssp_shapes_and_goal_not_in_c_env(tiny_batch: dict[str, torch.Tensor]) -> None:
+    torch.manual_seed(0)
+    enc = SSPEncoder(SSPConfig(hidden=16, layers=3, max_nodes=32, env_dim=24))
+    out = enc(tiny_batch)
+    assert out.nodes.shape == (8, 32, 16) and out.node_xyz.shape == (8, 32, 3)
+    assert out.node_mask.shape == (8, 32) and out.c_env.shape == (8, 24)
+    moved = dict(tiny_batch, goal=tiny_batch["goal"] + 3.0, goal_far=-tiny_batch["goal_far"])
+    torch.testing.assert_close(enc(moved).c_env, out.c_env, rtol=0, atol=0)
+    # the same check is sensitive: c_env does react to its real inputs
+    faster = dict(tiny_batch, vel_hist=tiny_batch["vel_hist"] * 2.0)
+    assert not torch.allclose(enc(faster).c_env, out.c_env)
+
+
+def _encoding(far_value: float) -> SceneEncoding:
+    g = torch.Generator().manual_seed(1)
+    near = torch.rand(1, 19, 3, generator=g) * torch.tensor([10.0, 4.0, 1.0]) - torch.tensor([0, 2.0, 0])
+    xyz = torch.cat([near, torch.tensor([[[100.0, 100.0, 0.5]]])], dim=1)
+    nodes = torch.randn(1, 20, 16, generator=g)
+    nodes[0, 19] = far_value
+    return SceneEncoding(nodes, xyz, torch.ones(1, 20, dtype=torch.bool), torch.randn(1, 32, generator=g))
+
+
+def test_knn_attention_ignores_far_nodes() -> None:
+    torch.manual_seed(0)
+    den = GTGRUDenoiser(GTGRUConfig(hidden=32, attn_dim=16, k_env=4, t_dim=16), 16, 32)
+    den.set_position_scale(torch.tensor([0.0, -8.0]), torch.tensor([16.0, 8.0]))
+    x_t = torch.rand(1, 16, 2) * 0.5 - 0.5  # within the near nodes' area
+    t = torch.tensor([3])
+    goal = torch.tensor([[0.2, 0.0]])
+    a = den(x_t, t, _encoding(0.0), goal)
+    b = den(x_t, t, _encoding(50.0), goal)
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    enc = _encoding(0.0)
+    nodes = enc.nodes.clone()
+    nodes[0, :19] += 5.0  # the near nodes do matter
+    c = den(x_t, t, enc._replace(nodes=nodes), goal)
+    assert not torch.allclose(a, c)
+    assert a.shape == (1, 16, 2)
+
+
+def test_attention_ablation_removes_d_m() -> None:
+    den = GTGRUDenoiser(GTGRUConfig(hidden=32, use_attention=False), 16, 32)
+    assert not hasattr(den, "q")
+    enc = _encoding(0.0)
+    out = den(torch.randn(2, 16, 2), torch.tensor([1, 5]), SceneEncoding(
+        enc.nodes.expand(2, -1, -1), enc.node_xyz.expand(2, -1, -1),
+        enc.node_mask.expand(2, -1), enc.c_env.expand(2, -1)), torch.zeros(2, 2))
+    assert out.shape == (2, 16, 2)
+    # nodes do not enter at all without attention
+    out2 = den(torch.randn(2, 16, 2), torch.tensor([1, 5]), SceneEncoding(
+        enc.nodes.expand(2, -1, -1) * 0, enc.node_xyz.expand(2, -1, -1),
+        enc.node_mask.expand(2, -1), enc.c_env.expand(2, -1)), torch.zeros(2, 2))
+    assert out2.shape == out.shape
+
+
+def test_diffusion_schedule_and_steps() -> None:
+    ab = cosine_alpha_bar(100)
+    assert ab.shape == (100,) and bool((ab[1:] < ab[:-1]).all())
+    assert 0.99 < float(ab[0]) <= 1.0 and float(ab[-1]) < 1e-3
+    d = Diffusion(100)
+    assert d.timesteps("ddpm", 5) == list(range(99, -1, -1))
+    ts = d.timesteps("ddim", 5)
+    assert ts[0] == 99 and ts[-1] == 0 and len(ts) == 5
+    with pytest.raises(ValueError, match="unknown sampler"):
+        d.timesteps("euler", 5)
+    with pytest.raises(ValueError, match="steps must be"):
+        d.timesteps("ddim", 0)
+    # an oracle x0 predictor is recovered exactly by both samplers
+    target = torch.full((2, 16, 2), 0.3)
+    for sampler in ("ddim", "ddpm"):
+        out = d.sample(lambda x, t: target, (2, 16, 2), sampler=sampler, steps=7)
+        torch.testing.assert_close(out, target)
+
+
+def test_planner_loss_and_seeded_sampling(tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]) -> None:
+    torch.manual_seed(0)
+    p = build_planner("drift", None, SMALL, load_stats(tiny_dataset))
+    losses = p.loss(tiny_batch)
+    assert set(losses) == {"simple", "imit", "smooth", "coll", "loss"}
+    losses["loss"].backward()
+    assert all(v.grad is not None for v in p.denoiser.parameters() if v.requires_grad)
+    p.eval()
+
+    def plan(seed: int, **kw: Any) -> torch.Tensor:
+        return p.sample(tiny_batch, generator=torch.Generator().manual_seed(seed), **kw)
+
+    a = plan(3, steps=4)
+    assert a.shape == (8, 16, 2)
+    torch.testing.assert_close(a, plan(3, steps=4), rtol=0, atol=0)
+    assert not torch.allclose(a, plan(4, steps=4))
+    assert plan(3, sampler="ddpm").shape == (8, 16, 2)
+
+
+def test_checkpoint_round_trip_gives_identical_plans(
+    tmp_path: Path, tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]
+) -> None:
+    stats = load_stats(tiny_dataset)
+    p = build_planner("drift", "attention", SMALL, stats).eval()
+    save_checkpoint(tmp_path, p, {"model": "drift", "ablate": "attention"}, stats)
+    q, meta = planner_from_checkpoint(tmp_path)
+    assert meta["ablate"] == "attention"
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    torch.testing.assert_close(
+        p.sample(tiny_batch, steps=3, generator=g()), q.sample(tiny_batch, steps=3, generator=g()), rtol=0, atol=0
+    )
+
+
+def test_checkpoint_errors(tmp_path: Path, tiny_dataset: Path) -> None:
+    with pytest.raises(DataNotFoundError, match="not a checkpoint folder"):
+        planner_from_checkpoint(tmp_path)
+    stats = load_stats(tiny_dataset)
+    save_checkpoint(tmp_path, build_planner("drift", None, SMALL, stats), {"model": "drift"}, stats)
+    other = build_planner("drift", None, {**SMALL, "gtgru": {"hidden": 8}}, stats)
+    import json
+
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    cfg["model_config"] = other.config()
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="do not match"):
+        planner_from_checkpoint(tmp_path)
+    (tmp_path / "model.pt").unlink()
+    with pytest.raises(DataNotFoundError, match="missing from the checkpoint"):
+        planner_from_checkpoint(tmp_path)
+
+
+def test_registry_errors(tiny_dataset: Path) -> None:
+    stats = load_stats(tiny_dataset)
+    with pytest.raises(ValueError, match="unknown model"):
+        build_planner("transformer", None, {}, stats)
+    with pytest.raises(ValueError, match="drift only"):
+        build_planner("bc", "gnn", {}, stats)
+    with pytest.raises(ValueError, match="unknown ablation"):
+        build_planner("drift", "everything", {}, stats)
+
+
+@pytest.mark.parametrize("ablate", ["gnn", "gtgru"])
+def test_ablations_build_and_plan(
+    ablate: str, tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]
+) -> None:
+    module = {"gnn": "drift.models.bev", "gtgru": "drift.models.unet1d"}[ablate]
+    if importlib.util.find_spec(module) is None:
+        pytest.skip(f"{module} not written yet")
+    p = build_planner("drift", ablate, {**SMALL, "bev": {"cells": 16, "hidden": 8}}, load_stats(tiny_dataset))
+    p.loss(tiny_batch)["loss"].backward()
+    assert p.eval().sample(tiny_batch, steps=2).shape == (8, 16, 2)

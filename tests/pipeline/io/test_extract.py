@@ -1,0 +1,268 @@
+"""extract_bag on the tiny drive in every format and on the real logs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from io_bags import LIDAR, ODOM, REAL, Drive, cloud_points, write_mcap, write_ros1
+
+from pipeline.errors import BagFormatError, MissingDataError, PipelineError
+from pipeline.io.extract import ExtractConfig, extract_bag
+from pipeline.io.extracted import ExtractFolder, list_column
+from pipeline.io.readers import open_bag
+from schemas import check_version
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+TABLE_FORMATS = ("ros1", "ros1-lz4", "ros2-sqlite3", "ros2-mcap", "mcap-ros2", "mcap-ros1")
+
+
+@pytest.fixture(scope="module")
+def extracted(
+    tiny_bags: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("extract")
+    return {k: extract_bag(p, out, ExtractConfig()).out_dir for k, p in tiny_bags.items()}
+
+
+def test_tables_match_the_drive(extracted: dict[str, Path], drive: Drive) -> None:
+    folder = ExtractFolder(extracted["ros1"])
+    scans = folder.scans_table()
+    check_version("scans", pq.ParquetFile(folder.path / "scans.parquet").schema_arrow.metadata, "t")
+    assert scans.num_rows == drive.n_scans
+    assert scans.column("n_points").to_pylist() == [drive.points - drive.n_nan] * drive.n_scans
+    assert set(scans.column("frame_id").to_pylist()) == {"velodyne"}
+    ref = cloud_points(0, drive)[drive.n_nan :]
+    first = scans.slice(0, 1)
+    np.testing.assert_array_equal(list_column(first, "y"), ref["y"])
+    np.testing.assert_array_equal(list_column(first, "ring", np.uint16), ref["ring"])
+    np.testing.assert_allclose(list_column(first, "t_offset"), ref["time"])
+    odom = folder.odom()
+    assert odom["stamp_ns"].shape == (drive.n_odom,)
+    np.testing.assert_allclose(odom["vx"], 1.0)
+    m = folder.manifest
+    assert m["lidar"]["topic"] == LIDAR
+    assert m["motion"]["topic"] == ODOM and m["motion"]["kind"] == "odometry"
+    assert "--odom-topic /tf" in m["motion"]["alternatives"]
+    assert m["points"]["dropped_nonfinite"] == drive.n_nan * drive.n_scans
+    assert m["topics"][LIDAR]["count"] == drive.n_scans
+    assert folder.tf_static()[0].parent == "base_link"
+    np.testing.assert_allclose(folder.tf_static()[0].translation, (0.1, 0.0, 0.7), rtol=1e-6)
+
+
+@pytest.mark.parametrize("kind", TABLE_FORMATS[1:])
+def test_every_format_gives_identical_tables(extracted: dict[str, Path], kind: str) -> None:
+    base, other = extracted["ros1"], extracted[kind]
+    for name in ("scans.parquet", "odom.parquet"):
+        assert pq.read_table(other / name).equals(pq.read_table(base / name)), name
+    assert json.loads((other / "tf_static.json").read_text()) == json.loads(
+        (base / "tf_static.json").read_text()
+    )
+
+
+def test_rerun_skips_and_force_redoes(tiny_bags: dict[str, Path], tmp_path: Path) -> None:
+    bag = tiny_bags["mcap-ros2"]
+    first = extract_bag(bag, tmp_path, ExtractConfig())
+    assert not first.skipped
+    assert first.out_dir.name.endswith("-drive") and len(first.out_dir.name.split("-")[0]) == 8
+    mtime = (first.out_dir / "scans.parquet").stat().st_mtime_ns
+    again = extract_bag(bag, tmp_path, ExtractConfig())
+    assert again.skipped and (again.out_dir / "scans.parquet").stat().st_mtime_ns == mtime
+    changed = extract_bag(bag, tmp_path, ExtractConfig(row_group_scans=2))
+    assert not changed.skipped
+    forced = extract_bag(bag, tmp_path, ExtractConfig(row_group_scans=2), force=True)
+    assert not forced.skipped
+    assert sorted(p.name for p in tmp_path.iterdir()) == [first.out_dir.name]
+
+
+def test_tf_derived_odometry(tiny_bags: dict[str, Path], tmp_path: Path, drive: Drive) -> None:
+    res = extract_bag(tiny_bags["ros2-sqlite3"], tmp_path, ExtractConfig(odom_topic="/tf"))
+    odom = ExtractFolder(res.out_dir).odom()
+    assert res.manifest["motion"]["kind"] == "tf"
+    assert odom["stamp_ns"].shape == (drive.n_odom,)
+    # the drive moves 0.02 m and turns 0.01 rad per 20 ms sample: 1 m/s forward, 0.5 rad/s
+    np.testing.assert_allclose(odom["wz"], 0.5, rtol=1e-6)
+    np.testing.assert_allclose(np.hypot(odom["vx"], odom["vy"]), 1.0, rtol=1e-3)
+
+
+def test_topic_overrides_must_exist(tiny_bags: dict[str, Path], tmp_path: Path) -> None:
+    bag = tiny_bags["ros1"]
+    with pytest.raises(
+        MissingDataError,
+        match=r"--lidar-topic /nope is not in the log; pass --lidar-topic /velodyne_points",
+    ):
+        extract_bag(bag, tmp_path, ExtractConfig(lidar_topic="/nope"))
+    with pytest.raises(
+        MissingDataError,
+        match=r"--odom-topic /velodyne_points is sensor_msgs/msg/PointCloud2.*"
+        r"--odom-topic /odometry/filtered",
+    ):
+        extract_bag(bag, tmp_path, ExtractConfig(odom_topic=LIDAR))
+
+
+def test_no_motion_source_extracts_scans_with_warning(tmp_path: Path) -> None:
+    res = extract_bag(REAL / "pointcloudset-test-mcap" / "test.mcap", tmp_path, ExtractConfig())
+    folder = ExtractFolder(res.out_dir)
+    assert not folder.has_odometry
+    assert any("no motion source" in w for w in res.manifest["warnings"])
+    with pytest.raises(MissingDataError, match="no motion source"):
+        folder.require_odometry()
+
+
+def test_ouster_mcap_ros1_profile(tmp_path: Path) -> None:
+    res = extract_bag(REAL / "pointcloudset-test-mcap" / "test.mcap", tmp_path, ExtractConfig())
+    m = res.manifest
+    assert (m["format"], m["profile"]) == ("mcap", "ros1")
+    assert m["lidar"]["topic"] == "/os1_cloud_node/points"
+    scans = ExtractFolder(res.out_dir).scans_table()
+    assert scans.num_rows == 2
+    n = scans.column("n_points").to_pylist()
+    dropped = m["points"]["dropped_nonfinite"] + m["points"]["dropped_zero"]
+    assert sum(n) + dropped == 2 * 2048 * 64 and dropped > 0
+    assert set(scans.column("frame_id").to_pylist()) == {"os1_lidar"}
+    ring = list_column(scans, "ring", np.uint16)
+    assert ring.max() == 63
+    t = list_column(scans, "t_offset")
+    assert t.min() >= 0.0 and t.max() < 0.11  # ns since scan start -> seconds
+    assert list_column(scans, "intensity").shape == ring.shape
+    assert {(s.parent, s.child) for s in ExtractFolder(res.out_dir).tf_static()} >= {
+        ("os1_sensor", "os1_lidar")
+    }
+
+
+def test_sick_2d_cloud_and_slash_frames(tmp_path: Path) -> None:
+    bag = REAL / "sick_scan_xd-rms-lms" / "rms_1xxx_lms_1xx_movement_off.bag"
+    with open_bag(bag) as r:
+        raw = r.deserialize(next(iter(r.messages(["/tf"]))))
+        assert raw.transforms[0].header.frame_id.startswith("/")
+    res = extract_bag(bag, tmp_path, ExtractConfig())
+    m = res.manifest
+    assert m["lidar"]["topic"] == "/cloud"  # the dense laser, not the sparse radar clouds
+    assert "--lidar-topic /cloud_radar_track" in m["lidar"]["alternatives"]
+    scans = ExtractFolder(res.out_dir).scans_table()
+    assert scans.num_rows == 89
+    assert max(scans.column("n_points").to_pylist()) <= 541
+    tf = json.loads((res.out_dir / "tf_static.json").read_text())
+    assert tf and all(
+        not d["parent"].startswith("/") and not d["child"].startswith("/") for d in tf
+    )
+    assert not (res.out_dir / "odom.parquet").exists()
+
+
+@pytest.mark.parametrize(
+    ("rel", "match"),
+    [
+        (
+            "robot_localization-bags/test1.bag",
+            r"no sensor_msgs/PointCloud2 topic.*"
+            r"/husky_velocity_controller/odom \(nav_msgs/msg/Odometry, 3952\)",
+        ),
+        (
+            "nebula-vlp16",
+            r"no sensor_msgs/PointCloud2 topic.*"
+            r"/velodyne_packets \(velodyne_msgs/msg/VelodyneScan, 4\)",
+        ),
+        (
+            "rosbagjs-fixtures/example-bz2.bag",
+            r"no sensor_msgs/PointCloud2 topic.*/turtle1/cmd_vel",
+        ),
+        (
+            "rosbag2-tests/talker_sqlite3",
+            r"no sensor_msgs/PointCloud2 topic.*/topic \(std_msgs/msg/String, 10\)",
+        ),
+        ("rosbag2-tests/wbag_mcap_split", r"no sensor_msgs/PointCloud2 topic.*AAA"),
+        (
+            "rosbag2-tests/topics_and_service_events_mcap",
+            r"no sensor_msgs/PointCloud2 topic.*_service_event",
+        ),
+        ("rosbagjs-fixtures/no-messages.bag", r"no-messages.bag: the log is empty"),
+        ("rosbag2-tests/empty_bag_sqlite3", r"empty_bag_sqlite3: the log is empty"),
+    ],
+)
+def test_real_logs_without_lidar_fail_clearly(rel: str, match: str, tmp_path: Path) -> None:
+    with pytest.raises(MissingDataError, match=match):
+        extract_bag(REAL / rel, tmp_path, ExtractConfig())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_nebula_with_msg_dir_still_has_no_pointcloud2(tmp_path: Path) -> None:
+    pkg = tmp_path / "msgs" / "velodyne_msgs" / "msg"
+    pkg.mkdir(parents=True)
+    (pkg / "VelodynePacket.msg").write_text("builtin_interfaces/Time stamp\nuint8[1206] data\n")
+    (pkg / "VelodyneScan.msg").write_text("std_msgs/Header header\nVelodynePacket[] packets\n")
+    cfg = ExtractConfig(msg_dir=str(tmp_path / "msgs"))
+    with pytest.raises(
+        MissingDataError, match=r"no sensor_msgs/PointCloud2 topic.*/velodyne_packets"
+    ):
+        extract_bag(REAL / "nebula-vlp16", tmp_path / "out", cfg)
+
+
+@pytest.mark.parametrize(
+    ("rel", "err", "match"),
+    [
+        ("rosbagjs-fixtures/empty-file.bag", BagFormatError, "the file is empty"),
+        ("rosbag2-tests/wrong_rmw_test_mcap", BagFormatError, "unknown serialization format"),
+    ],
+)
+def test_real_bad_inputs(rel: str, err: type[PipelineError], match: str, tmp_path: Path) -> None:
+    with pytest.raises(err, match=match):
+        extract_bag(REAL / rel, tmp_path, ExtractConfig())
+
+
+def test_truncated_mcap_extracts_prefix(tmp_path: Path) -> None:
+    src = tmp_path / "full.mcap"
+    write_mcap(src, Drive(n_scans=6, n_odom=30), "ros2")
+    data = src.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.8)])
+    res = extract_bag(cut, tmp_path / "out", ExtractConfig())
+    assert 0 < res.manifest["extracted"]["scans"] <= 6
+    assert any("truncated" in w for w in res.manifest["warnings"])
+
+
+@pytest.fixture(scope="module")
+def small_bytes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
+    root = tmp_path_factory.mktemp("fuzz")
+    d = Drive(n_scans=2, points=8, n_odom=4, n_nan=1)
+    return {
+        "bag": write_ros1(root / "s.bag", d).read_bytes(),
+        "mcap": write_mcap(root / "s.mcap", d, "ros1").read_bytes(),
+    }
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    kind=st.sampled_from(["bag", "mcap"]),
+    cut=st.floats(0.0, 1.0),
+    flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 255)), max_size=4),
+)
+def test_damaged_bags_only_raise_pipeline_errors(
+    small_bytes: dict[str, bytes],
+    tmp_path: Path,
+    kind: str,
+    cut: float,
+    flips: list[tuple[float, int]],
+) -> None:
+    data = bytearray(small_bytes[kind])
+    for where, xor in flips:
+        data[min(int(where * len(data)), len(data) - 1)] ^= xor
+    data = data[: max(1, int(cut * len(data))) if cut < 1.0 else len(data)]
+    path = tmp_path / f"damaged.{kind}"
+    path.write_bytes(bytes(data))
+    out = tmp_path / "out"
+    try:
+        extract_bag(path, out, ExtractConfig(), force=True)
+    except PipelineError:
+        pass
+    finally:
+        shutil.rmtree(out, ignore_errors=True)

@@ -1,0 +1,50 @@
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.errors import ExitCode
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+
+@pytest.fixture(autouse=True)
+def _quiet(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("DRIFT_NO_PROGRESS", "1")
+
+
+def test_simulate_writes_requested_formats_and_prints_paths(tmp_path: Path) -> None:
+    params = tmp_path / "params.yaml"
+    params.write_text("simulate:\n  seed: 5\n  worlds: 2\n  duration_s: 100.0\n")
+    out = tmp_path / "sim"
+    args = ["simulate", "--out", str(out), "--params", str(params), "--worlds", "1"]
+    args += ["--duration-s", "0.5", "--formats", "mcap,bag"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.strip().splitlines()
+    assert lines == [str(out / "world_000.bag"), str(out / "world_000.mcap")]
+    assert (out / "truth" / "world_000.truth.parquet").exists()
+    assert "2 bag(s)" in result.stderr
+    # the params file's duration was overridden by the flag: 0.5 s gives 5 sweeps
+    import json
+
+    manifest = json.loads((out / "sim_manifest.json").read_text())
+    assert manifest["config"]["seed"] == 5
+    assert manifest["worlds"][0]["message_counts"]["/velodyne_points"] == 5
+
+
+def test_unknown_format_is_a_clean_error(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["simulate", "--out", str(tmp_path), "--formats", "bag,zip"])
+    assert result.exit_code == ExitCode.INVALID
+    assert result.stderr.startswith("error: simulate.formats: unknown format")
+    assert "Traceback" not in result.output
+
+
+def test_missing_params_file_is_a_clean_error(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["simulate", "--params", str(tmp_path / "nope.yaml")])
+    assert result.exit_code == ExitCode.NOT_FOUND
+    assert "params file not found" in result.stderr
