@@ -137,8 +137,9 @@ train:
     val_fraction: 0.1
   presets:
     quick:
-      epochs: 40
-      stage1_epochs: 25
+      epochs: 15
+      stage1_epochs: 10
+      max_steps: 800
       batch_size: 32
       lr: 0.002
       weight_decay: 0.0001
@@ -146,14 +147,14 @@ train:
       grad_clip: 1.0
       ema_decay: 0.99
       num_workers: 0
-      threads: 2
-      val_every: 200
+      threads: 1
+      val_every: 100
       val_samples: 64
       val_steps: 10
-      checkpoint_every: 200
+      checkpoint_every: 100
       model:
-        ssp: {voxel_m: 0.2, max_nodes: 192, k: 8, hidden: 48, layers: 3, env_dim: 96}
-        gtgru: {hidden: 64, attn_dim: 48, k_env: 16}
+        ssp: {voxel_m: 0.2, max_nodes: 128, k: 8, hidden: 32, layers: 3, env_dim: 64, vel_channels: 16}
+        gtgru: {hidden: 64, attn_dim: 32, k_env: 16}
         diffusion: {steps: 100}
     paper:
       epochs: 200
@@ -183,9 +184,11 @@ eval:
   latency_runs: 20
   plot_samples: 12
   device: auto
+  threads: 1
 
 plan:
   sampler: ddim
   steps: 10
   seed: 0
   device: auto
+  threads: 1

@@ -210,10 +210,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes-mb", type=float, nargs="+", default=[50.0, 500.0])
     ap.add_argument("--source", choices=["auto", "sim", "synthetic"], default="auto")
+    ap.add_argument("--make-only", type=float, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.make_only is not None:
+        bag, kind = make_bag(args.make_only, args.source)
+        print(f"{kind} {bag}")
+        return
     results = []
     for size in args.sizes_mb:
-        bag, kind = make_bag(size, args.source)
+        # Bags are made in a child process: Linux keeps a forked child's pre-exec RSS in
+        # ru_maxrss, so a parent grown by simulation would inflate every later measurement.
+        _, _, made = _run(
+            [sys.executable, __file__, "--make-only", str(size), "--source", args.source]
+        )
+        kind, bag_path = made.strip().splitlines()[-1].split(" ", 1)
+        bag = Path(bag_path)
         mb = bag.stat().st_size / 1e6
         raw_s, raw_rss, _ = _run([sys.executable, "-c", RAW_SNIPPET, str(bag)])
         cli = str(Path(sys.executable).with_name("drift-data"))

@@ -2,7 +2,8 @@
 
 Usage::
 
-    python bench/latency.py runs/drift dataset [--split test] [--threads 1] [--out bench/out/latency.json]
+    python bench/latency.py runs/drift dataset [--split test] [--threads 1]
+        [--out bench/out/latency.json]
 
 For every sampler setting it reports the median wall-clock seconds of one batch-1 plan
 (encoder + all denoising steps) on ``--threads`` CPU threads, and the FDE / ISR / PCR of
@@ -41,8 +42,14 @@ def throughput(ckpt: Path, shards: Path, steps: int, threads: int) -> dict[str, 
     cfg = train_config({**meta["train_config"], "presets": {}}, "quick")
     torch.set_num_threads(threads)
     ds = ShardDataset(shards, "train", cfg.data, part="train")
-    loader = DataLoader(ds, batch_size=cfg.batch_size, shuffle=True, collate_fn=collate,
-                        generator=torch.Generator().manual_seed(0), drop_last=True)
+    loader = DataLoader(
+        ds,
+        batch_size=cfg.batch_size,
+        shuffle=True,
+        collate_fn=collate,
+        generator=torch.Generator().manual_seed(0),
+        drop_last=True,
+    )
     model_cfg = dict(meta["model_config"])
     planner = build_planner(meta["model"], meta.get("ablate"), model_cfg, load_stats(shards))
     opt = torch.optim.AdamW(planner.parameters(), lr=1e-4)
@@ -63,7 +70,12 @@ def throughput(ckpt: Path, shards: Path, steps: int, threads: int) -> dict[str, 
         opt.step()
         seen += int(batch["traj"].shape[0])
     dt = time.perf_counter() - t0
-    return {"samples_per_s": round(seen / dt, 1), "batch_size": cfg.batch_size, "threads": threads, "steps": steps}
+    return {
+        "samples_per_s": round(seen / dt, 1),
+        "batch_size": cfg.batch_size,
+        "threads": threads,
+        "steps": steps,
+    }
 
 
 def main() -> None:
@@ -73,6 +85,7 @@ def main() -> None:
     ap.add_argument("--split", default="test")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--runs", type=int, default=30, help="timed plans per setting")
+    ap.add_argument("--limit", type=int, default=None, help="score only the first N rows")
     ap.add_argument("--train-steps", type=int, default=10)
     ap.add_argument("--train-threads", type=int, default=torch.get_num_threads())
     ap.add_argument("--out", type=Path, default=Path("bench/out/latency.json"))
@@ -81,8 +94,10 @@ def main() -> None:
     mcfg = M.MetricsConfig()
     torch.set_num_threads(args.threads)
     planner, meta = planner_from_checkpoint(args.ckpt)
-    ds = ShardDataset(args.shards, args.split, data_config_for(meta, mcfg))
-    first, _ = collate_with_ids([ds[0]])
+    full = ShardDataset(args.shards, args.split, data_config_for(meta, mcfg))
+    n_rows = len(full) if args.limit is None else min(args.limit, len(full))
+    ds = torch.utils.data.Subset(full, range(n_rows))
+    first, _ = collate_with_ids([full[0]])
     first = batch_to(first, "cpu")
     rows = []
     for sampler, steps in SETTINGS:
@@ -91,16 +106,28 @@ def main() -> None:
         res = predict(planner, ds, cfg, torch.device("cpu"))
         score = M.evaluate(res["pred"], res["gt"], res["goal"], res["obst"], mcfg)
         n_steps = len(planner.diffusion.timesteps(sampler, steps))  # type: ignore[attr-defined]
-        rows.append({"sampler": sampler, "steps": n_steps, "latency_s": lat,
-                     **{k: score[k] for k in ("FDE", "ISR", "PCR", "Jerk", "n")}})
-        print(f"{sampler:5s} {n_steps:4d} steps: {lat * 1e3:7.1f} ms/plan  FDE {score['FDE']:.3f} m  "
-              f"ISR {score['ISR']:5.1f} %  PCR {score['PCR']:5.1f} %", flush=True)
+        rows.append(
+            {
+                "sampler": sampler,
+                "steps": n_steps,
+                "latency_s": lat,
+                **{k: score[k] for k in ("FDE", "ISR", "PCR", "Jerk", "n")},
+            }
+        )
+        print(
+            f"{sampler:5s} {n_steps:4d} steps: {lat * 1e3:7.1f} ms/plan  FDE {score['FDE']:.3f} m  "
+            f"ISR {score['ISR']:5.1f} %  PCR {score['PCR']:5.1f} %",
+            flush=True,
+        )
     ref = rows[0]["FDE"]
     for r in rows:
         r["fde_loss_vs_ddpm"] = (r["FDE"] - ref) / ref if ref > 0 else 0.0
         r["meets_goal"] = bool(r["latency_s"] <= GOAL_S and r["fde_loss_vs_ddpm"] <= GOAL_FDE_LOSS)
     thr = throughput(args.ckpt, args.shards, args.train_steps, args.train_threads)
-    print(f"training: {thr['samples_per_s']} samples/s (batch {thr['batch_size']}, {thr['threads']} threads)")
+    print(
+        f"training: {thr['samples_per_s']} samples/s "
+        f"(batch {thr['batch_size']}, {thr['threads']} threads)"
+    )
     out = {
         "checkpoint": str(args.ckpt),
         "model": meta.get("model"),

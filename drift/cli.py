@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,7 @@ app = typer.Typer(
 )
 
 
-class Model(str, Enum):
+class Model(StrEnum):
     drift = "drift"
     bc = "bc"
     cvae = "cvae"
@@ -31,35 +31,37 @@ class Model(str, Enum):
     dtg = "dtg"
 
 
-class Ablation(str, Enum):
+class Ablation(StrEnum):
     gnn = "gnn"
     gtgru = "gtgru"
     attention = "attention"
 
 
-class Preset(str, Enum):
+class Preset(StrEnum):
     quick = "quick"
     paper = "paper"
 
 
-class Device(str, Enum):
+class Device(StrEnum):
     auto = "auto"
     cpu = "cpu"
     cuda = "cuda"
 
 
-class Split(str, Enum):
+class Split(StrEnum):
     test = "test"
     challenge = "challenge"
     train = "train"
 
 
-class Sampler(str, Enum):
+class Sampler(StrEnum):
     ddim = "ddim"
     ddpm = "ddpm"
 
 
-PARAMS_OPT = typer.Option(DEFAULT_PARAMS, "--params", help="params.yaml to read the stage's section from.")
+PARAMS_OPT = typer.Option(
+    DEFAULT_PARAMS, "--params", help="params.yaml to read the stage's section from."
+)
 
 
 def _section(name: str, params: Path) -> dict[str, Any]:
@@ -81,10 +83,16 @@ def train_cmd(
     out: Path = typer.Option(..., "--out", help="Run folder, e.g. runs/drift."),
     model: Model = typer.Option(Model.drift, "--model", help="Planner to train."),
     ablate: Ablation | None = typer.Option(None, "--ablate", help="DRIFT ablation."),
-    preset: Preset | None = typer.Option(None, "--preset", help="train.presets.<name> (default: train.preset)."),
+    preset: Preset | None = typer.Option(
+        None, "--preset", help="train.presets.<name> (default: train.preset)."
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.pt."),
-    max_steps: int | None = typer.Option(None, "--max-steps", min=1, help="Cap on optimizer steps."),
-    device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto (default: train.device)."),
+    max_steps: int | None = typer.Option(
+        None, "--max-steps", min=1, help="Cap on optimizer steps."
+    ),
+    device: Device | None = typer.Option(
+        None, "--device", help="cpu, cuda or auto (default: train.device)."
+    ),
     params: Path = PARAMS_OPT,
 ) -> None:
     """Train a planner on SHARDS; writes a checkpoint folder and dvclive logs to OUT."""
@@ -97,7 +105,13 @@ def train_cmd(
         device=device.value if device else None,
     )
     summary = train(
-        shards, out, model.value, ablate.value if ablate else None, cfg, _metrics_cfg(params), resume
+        shards,
+        out,
+        model.value,
+        ablate.value if ablate else None,
+        cfg,
+        _metrics_cfg(params),
+        resume,
     )
     typer.echo(json.dumps(summary, sort_keys=True))
 
@@ -107,8 +121,14 @@ def eval_cmd(
     ckpt: Path = typer.Argument(..., help="Checkpoint folder written by 'drift train'."),
     shards: Path = typer.Argument(..., help="Shards directory."),
     split: Split = typer.Option(Split.test, "--split", help="Split to score."),
-    out: Path = typer.Option(Path("metrics.json"), "--out", help="metrics.json path; per_sample.parquet and trajectories.png go beside it."),
-    sampler: Sampler | None = typer.Option(None, "--sampler", help="ddim or ddpm (default: eval.sampler)."),
+    out: Path = typer.Option(
+        Path("metrics.json"),
+        "--out",
+        help="metrics.json path; per_sample.parquet and trajectories.png go beside it.",
+    ),
+    sampler: Sampler | None = typer.Option(
+        None, "--sampler", help="ddim or ddpm (default: eval.sampler)."
+    ),
     steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
     seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
     device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
@@ -139,7 +159,9 @@ def plan_cmd(
     samples: str = typer.Option(..., "--samples", help="Comma-separated sample ids."),
     out: Path = typer.Option(Path("plans.mcap"), "--out", help="The .mcap to write."),
     png: Path | None = typer.Option(None, "--png", help="Also draw the plans into this PNG."),
-    sampler: Sampler | None = typer.Option(None, "--sampler", help="ddim or ddpm (default: plan.sampler)."),
+    sampler: Sampler | None = typer.Option(
+        None, "--sampler", help="ddim or ddpm (default: plan.sampler)."
+    ),
     steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
     seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
     device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),

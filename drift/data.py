@@ -1,10 +1,11 @@
 """The shards directory as a torch Dataset, its normalizer and its validation split.
 
 Layout (DESIGN §3): ``SHARDS/{train,test,challenge}/part-*.parquet`` in table ``samples``
-plus ``SHARDS/meta/stats.json``. Each shard is read once, memory-mapped, into Arrow
-buffers; a row is served as numpy *views* of those buffers (offset slicing for the
+plus ``SHARDS/meta/stats.json``. Each shard is read once (the file memory-mapped; its
+zstd pages are decompressed once into Arrow buffers, which compression makes unavoidable);
+a row is then served as numpy *views* of those buffers (offset slicing for the
 variable-length LiDAR lists), so ``__getitem__`` copies nothing until the collate pads
-the batch.
+the batch. DataLoader workers fork after the read and share the buffers copy-on-write.
 
 Point caps are deterministic: when a cloud holds more points than ``max_points``, the kept
 subset is drawn by an RNG seeded from the sample id (crc32), so every worker, epoch and
@@ -58,15 +59,15 @@ class DataConfig:
 
 
 def _channel_stats(entry: Any, channels: int, key: str) -> np.ndarray:
-    arr = np.asarray(entry[key], dtype=np.float64).reshape(-1)
-    if arr.size == 1:
-        return np.repeat(arr, channels)
-    arr = arr.reshape(-1, channels)
-    if key == "min":
-        return arr.min(axis=0)
-    if key == "max":
-        return arr.max(axis=0)
-    return arr.mean(axis=0)
+    """One statistic per channel from a scalar, per-channel or per-element entry."""
+    flat = np.asarray(entry[key], dtype=np.float64).reshape(-1)
+    if flat.size == 1:
+        return np.repeat(flat, channels)
+    arr = flat.reshape(-1, channels)
+    # per-element stats (e.g. 32 values of traj_gt) reduce to per-channel ones
+    reduce = {"min": np.min, "max": np.max}.get(key, np.mean)
+    out: np.ndarray = reduce(arr, axis=0)
+    return out
 
 
 def _features(stats: dict[str, Any]) -> dict[str, Any]:
@@ -100,9 +101,7 @@ class Normalizer(torch.nn.Module):
         self.register_buffer("traj_lo", lo)
         self.register_buffer("traj_hi", hi)
         self.register_buffer("vel_mean", torch.tensor(vel_mean, dtype=torch.float32))
-        self.register_buffer(
-            "vel_std", torch.tensor(vel_std, dtype=torch.float32).clamp_min(1e-3)
-        )
+        self.register_buffer("vel_std", torch.tensor(vel_std, dtype=torch.float32).clamp_min(1e-3))
 
     @classmethod
     def from_stats(cls, stats: dict[str, Any], where: str = "stats.json") -> Normalizer:
@@ -173,7 +172,7 @@ def is_validation(sample_id: str, fraction: float) -> bool:
 
 def _fixed(col: pa.ChunkedArray, width: int) -> np.ndarray:
     arr = col.combine_chunks()
-    values = arr.values.to_numpy(zero_copy_only=False)
+    values: np.ndarray = arr.values.to_numpy(zero_copy_only=False)
     return values.reshape(len(arr), width)
 
 

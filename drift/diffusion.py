@@ -49,14 +49,14 @@ class Diffusion(nn.Module):
         self.clip = clip
         self.register_buffer("alpha_bar", cosine_alpha_bar(steps).float(), persistent=False)
 
-    def q_sample(
-        self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor
-    ) -> torch.Tensor:
+    def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """x_t = sqrt(ᾱ_t) x0 + sqrt(1 − ᾱ_t) ε, with t in [0, T) indexing ᾱ."""
         ab = self.alpha_bar[t].view(-1, *([1] * (x0.dim() - 1)))
         return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
 
-    def sample_t(self, batch: int, device: torch.device, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample_t(
+        self, batch: int, device: torch.device, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """Training steps, uniform over [0, T)."""
         return torch.randint(0, self.steps, (batch,), device=device, generator=generator)
 

@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pyarrow as pa
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Dataset
 
 from drift import metrics as M
-from drift.diffusion import Diffusion
 from drift.data import DataConfig, ShardDataset, batch_to, collate_with_ids
+from drift.diffusion import Diffusion
 from drift.models.registry import planner_from_checkpoint
 from drift.train import resolve_device
 
@@ -42,6 +42,8 @@ class EvalConfig:
         latency_runs: timed batch-1 plans (median reported).
         plot_samples: trajectories drawn in the PNG grid.
         device: ``cpu``, ``cuda`` or ``auto``.
+        threads: torch intra-op threads on CPU (0 keeps torch's default); latency is
+            reported with this count.
     """
 
     sampler: str = "ddim"
@@ -51,6 +53,7 @@ class EvalConfig:
     latency_runs: int = 20
     plot_samples: int = 12
     device: str = "auto"
+    threads: int = 1
 
 
 def data_config_for(meta: dict[str, Any], mcfg: M.MetricsConfig) -> DataConfig:
@@ -69,7 +72,7 @@ def data_config_for(meta: dict[str, Any], mcfg: M.MetricsConfig) -> DataConfig:
 @torch.no_grad()
 def predict(
     planner: Planner,
-    ds: ShardDataset,
+    ds: Dataset[dict[str, Any]],
     cfg: EvalConfig,
     device: torch.device,
 ) -> dict[str, Any]:
@@ -84,7 +87,10 @@ def predict(
         out["gt"].append(batch["traj"].numpy())
         out["goal"].append(batch["goal"].numpy())
         out["ids"].extend(ids)
-        for key, src, mask in (("obst", "obstacles", "obstacles_mask"), ("points", "points", "points_mask")):
+        for key, src, mask in (
+            ("obst", "obstacles", "obstacles_mask"),
+            ("points", "points", "points_mask"),
+        ):
             out[key].extend(
                 o[m] for o, m in zip(batch[src].numpy(), batch[mask].numpy(), strict=True)
             )
@@ -135,7 +141,9 @@ def plot_grid(res: dict[str, Any], path: Path, n: int, title: str) -> None:
         ax.scatter(pts[:, 0], pts[:, 1], s=0.3, c="#bbbbbb", linewidths=0)
         ax.scatter(obst[:, 0], obst[:, 1], s=0.6, c="#444444", linewidths=0)
         ax.plot(*np.vstack([[0, 0], gt]).T, color="#999999", lw=3, alpha=0.7, label="GT")
-        ax.plot(*np.vstack([[0, 0], pred]).T, color="#5b2a86", lw=1.5, marker=".", ms=3, label="plan")
+        ax.plot(
+            *np.vstack([[0, 0], pred]).T, color="#5b2a86", lw=1.5, marker=".", ms=3, label="plan"
+        )
         ax.plot(goal[0], goal[1], "*", color="#d62728", ms=8)
         ax.set_xlim(-2.0, span)
         ax.set_ylim(-span / 2 - 1, span / 2 + 1)
@@ -157,6 +165,8 @@ def evaluate(
     from pipeline.atomic import write_json, write_table
 
     device = resolve_device(cfg.device)
+    if cfg.threads > 0 and device.type == "cpu":
+        torch.set_num_threads(cfg.threads)
     planner, meta = planner_from_checkpoint(ckpt, device)
     ds = ShardDataset(shards, split, data_config_for(meta, mcfg))
     res = predict(planner, ds, cfg, device)
@@ -169,14 +179,18 @@ def evaluate(
     diffusion = getattr(planner, "diffusion", None)
     # deterministic planners (BC, S2TNet, ...) plan in one forward pass, without a sampler
     sampler = cfg.sampler if isinstance(diffusion, Diffusion) else "none"
-    steps = len(diffusion.timesteps(cfg.sampler, cfg.steps)) if isinstance(diffusion, Diffusion) else 1
+    steps = (
+        len(diffusion.timesteps(cfg.sampler, cfg.steps)) if isinstance(diffusion, Diffusion) else 1
+    )
     result = {
         "model": meta.get("model"),
         "ablate": meta.get("ablate"),
         "split": split,
         **summary,
         "latency_s": lat,
-        "latency_device": str(device) if device.type == "cpu" else torch.cuda.get_device_name(device),
+        "latency_device": str(device)
+        if device.type == "cpu"
+        else torch.cuda.get_device_name(device),
         "latency_threads": torch.get_num_threads(),
         "sampler": sampler,
         "steps": steps,

@@ -109,7 +109,8 @@ def l_smooth(traj: torch.Tensor, xi: float = 1e-6) -> torch.Tensor:
     v = full[:, 1:] - full[:, :-1]
     num = (v[:, :-1] * v[:, 1:]).sum(-1)
     den = v[:, :-1].norm(dim=-1) * v[:, 1:].norm(dim=-1) + xi
-    return (1 - num / den).mean()
+    out: torch.Tensor = (1 - num / den).mean()
+    return out
 
 
 def l_coll(

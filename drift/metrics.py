@@ -56,13 +56,15 @@ def with_origin(traj: np.ndarray) -> np.ndarray:
 
 def fde(pred: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Final displacement ‖ŵ_M − g‖ per sample: (B,)."""
-    return np.linalg.norm(np.asarray(pred)[:, -1] - np.asarray(goal), axis=-1)
+    out: np.ndarray = np.linalg.norm(np.asarray(pred)[:, -1] - np.asarray(goal), axis=-1)
+    return out
 
 
 def path_length(traj: np.ndarray) -> np.ndarray:
     """Arc length per sample including the origin → w_1 segment: (B,)."""
     full = with_origin(traj)
-    return np.linalg.norm(np.diff(full, axis=1), axis=-1).sum(axis=1)
+    out: np.ndarray = np.linalg.norm(np.diff(full, axis=1), axis=-1).sum(axis=1)
+    return out
 
 
 def length_factor(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -75,7 +77,8 @@ def length_factor(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 def jerk(pred: np.ndarray, dt: float) -> np.ndarray:
     """Mean ‖Δ³ŵ‖/dt³ per sample, origin prepended: (B,)."""
     d3 = np.diff(with_origin(pred), n=3, axis=1)
-    return np.linalg.norm(d3, axis=-1).mean(axis=1) / dt**3
+    out: np.ndarray = np.linalg.norm(d3, axis=-1).mean(axis=1) / dt**3
+    return out
 
 
 def densify(path: np.ndarray, step: float) -> np.ndarray:
@@ -143,7 +146,9 @@ def summarize(values: dict[str, np.ndarray], cfg: MetricsConfig | None = None) -
         "n": int(n),
         "FDE": float(np.mean(values["fde"])),
         "LF": float(np.nanmean(lf)) if np.isfinite(lf).any() else float("nan"),
-        "LF_abs_dev": float(np.nanmean(np.abs(lf - 100.0))) if np.isfinite(lf).any() else float("nan"),
+        "LF_abs_dev": float(np.nanmean(np.abs(lf - 100.0)))
+        if np.isfinite(lf).any()
+        else float("nan"),
         "Jerk": float(np.mean(values["jerk"])),
         "jerk_dt": float(cfg.dt),
         "PCR": float(100.0 * np.mean(values["collided"])),
@@ -169,14 +174,20 @@ def straight_line(goal: np.ndarray, m: int = 16) -> np.ndarray:
 
 
 def sanity_ground_truth(
-    gt: np.ndarray, goal: np.ndarray, obstacles: Sequence[np.ndarray], cfg: MetricsConfig | None = None
+    gt: np.ndarray,
+    goal: np.ndarray,
+    obstacles: Sequence[np.ndarray],
+    cfg: MetricsConfig | None = None,
 ) -> dict[str, Any]:
     """DESIGN §6 check: the labels scored as predictions (expect PCR ≈ 0, ISR ≈ 100, FDE 0)."""
     return evaluate(gt, gt, goal, obstacles, cfg)
 
 
 def sanity_straight_line(
-    gt: np.ndarray, goal: np.ndarray, obstacles: Sequence[np.ndarray], cfg: MetricsConfig | None = None
+    gt: np.ndarray,
+    goal: np.ndarray,
+    obstacles: Sequence[np.ndarray],
+    cfg: MetricsConfig | None = None,
 ) -> dict[str, Any]:
     """DESIGN §6 check: a straight line to goal_local (expect clearly worse PCR than GT)."""
     return evaluate(straight_line(goal, gt.shape[1]), gt, goal, obstacles, cfg)

@@ -22,12 +22,13 @@ import torch
 from drift.data import SPLITS, ShardDataset, batch_to, collate_with_ids
 from drift.errors import DataError, DataNotFoundError
 from drift.evaluate import EvalConfig, data_config_for, plot_grid
-from drift.metrics import MetricsConfig
 from drift.models.registry import planner_from_checkpoint
 from drift.train import resolve_device
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
+
+    from drift.metrics import MetricsConfig
 
 FRAME = "base_link"
 TOPICS = {"cloud": "/drift/cloud", "plan": "/drift/plan", "gt": "/drift/gt"}
@@ -36,9 +37,7 @@ PATH_TYPE = "nav_msgs/msg/Path"
 _FLOAT32 = 7  # sensor_msgs/PointField FLOAT32
 
 
-def find_samples(
-    shards: Path, ids: Sequence[str], cfg: Any
-) -> list[tuple[ShardDataset, int]]:
+def find_samples(shards: Path, ids: Sequence[str], cfg: Any) -> list[tuple[ShardDataset, int]]:
     """Locate each sample id in whichever split holds it."""
     found: dict[str, tuple[ShardDataset, int]] = {}
     for split in SPLITS:
@@ -76,7 +75,9 @@ def cloud_msg(xyz: np.ndarray, ns: int) -> Any:
     from rosbags.typesys.stores.ros2_humble import sensor_msgs__msg__PointField as PointField
 
     pts = np.ascontiguousarray(xyz, dtype="<f4").reshape(-1, 3)
-    fields = [PointField(name=n, offset=4 * i, datatype=_FLOAT32, count=1) for i, n in enumerate("xyz")]
+    fields = [
+        PointField(name=n, offset=4 * i, datatype=_FLOAT32, count=1) for i, n in enumerate("xyz")
+    ]
     return PointCloud2(
         header=_header(ns),
         height=1,
@@ -107,7 +108,9 @@ def path_msg(traj: np.ndarray, ns: int) -> Any:
             header=_header(ns),
             pose=Pose(
                 position=Point(x=float(p[0]), y=float(p[1]), z=0.0),
-                orientation=Quaternion(x=0.0, y=0.0, z=float(np.sin(a / 2)), w=float(np.cos(a / 2))),
+                orientation=Quaternion(
+                    x=0.0, y=0.0, z=float(np.sin(a / 2)), w=float(np.cos(a / 2))
+                ),
             ),
         )
         for p, a in zip(pts, yaw, strict=True)
@@ -130,7 +133,9 @@ def write_mcap(path: Path, anchors: Sequence[dict[str, Any]]) -> None:
         for key, typ in (("cloud", CLOUD_TYPE), ("plan", PATH_TYPE), ("gt", PATH_TYPE)):
             text, _ = store.generate_msgdef(typ, ros_version=2)
             sid = w.register_schema(name=typ, encoding="ros2msg", data=text.encode())
-            chans[key] = w.register_channel(topic=TOPICS[key], message_encoding="cdr", schema_id=sid)
+            chans[key] = w.register_channel(
+                topic=TOPICS[key], message_encoding="cdr", schema_id=sid
+            )
         for seq, a in enumerate(sorted(anchors, key=lambda a: int(a["stamp_ns"]))):
             ns = int(a["stamp_ns"])
             msgs = {
@@ -159,14 +164,20 @@ def plan(
     if not Path(shards).is_dir():
         raise DataNotFoundError(f"{shards}: shards directory not found; pass the dataset folder")
     device = resolve_device(cfg.device)
+    if cfg.threads > 0 and device.type == "cpu":
+        torch.set_num_threads(cfg.threads)
     planner, meta = planner_from_checkpoint(ckpt, device)
     rows = [ds[i] for ds, i in find_samples(shards, ids, data_config_for(meta, mcfg))]
     batch, sids = collate_with_ids(rows)
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     with torch.no_grad():
-        pred = planner.sample(
-            batch_to(batch, device), sampler=cfg.sampler, steps=cfg.steps, generator=gen
-        ).cpu().numpy()
+        pred = (
+            planner.sample(
+                batch_to(batch, device), sampler=cfg.sampler, steps=cfg.steps, generator=gen
+            )
+            .cpu()
+            .numpy()
+        )
     anchors = [
         {
             "sample_id": sid,

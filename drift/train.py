@@ -108,12 +108,16 @@ def _fields(cls: type[Any], values: dict[str, Any]) -> Any:
     return cls(**{k: v for k, v in values.items() if k in names})
 
 
-def train_config(section: dict[str, Any], preset: str | None = None, **overrides: Any) -> TrainConfig:
+def train_config(
+    section: dict[str, Any], preset: str | None = None, **overrides: Any
+) -> TrainConfig:
     """Merge the ``train`` section with ``presets.<preset>`` and non-None ``overrides``."""
     name = preset or section.get("preset", "quick")
     presets = section.get("presets") or {}
     if name not in presets and name not in PRESETS:
-        raise DataError(f"unknown train preset '{name}'; define train.presets.{name} in params.yaml")
+        raise DataError(
+            f"unknown train preset '{name}'; define train.presets.{name} in params.yaml"
+        )
     base = {k: v for k, v in section.items() if k != "presets"}
     merged = _merge(base, presets.get(name) or {})
     merged.update({k: v for k, v in overrides.items() if v is not None})
@@ -174,7 +178,8 @@ def validate(
 ) -> dict[str, float]:
     """Plans on the fixed validation rows, scored by :mod:`drift.metrics`."""
     planner.eval()
-    preds, gts, goals, obst = [], [], [], []
+    preds, gts, goals = [], [], []
+    obst: list[np.ndarray] = []
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     for batch in loader:
         b = batch_to(batch, device)
@@ -207,7 +212,7 @@ def train(
     resume: bool = False,
 ) -> dict[str, Any]:
     """Train one planner; returns a summary (steps, throughput, last losses, validation)."""
-    from dvclive import Live
+    from dvclive.live import Live
 
     from pipeline.cliutil import info, progress
 

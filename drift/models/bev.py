@@ -90,7 +90,8 @@ def rasterize(points: torch.Tensor, mask: torch.Tensor, cfg: BEVConfig) -> torch
         ],
         dim=1,
     )
-    return grid.view(b, BEV_CHANNELS, g, g)
+    # (b·g·g, C) in (sample, row, column) order → (B, C, rows, columns)
+    return grid.view(b, g, g, BEV_CHANNELS).permute(0, 3, 1, 2).contiguous()
 
 
 def cell_centres(cfg: BEVConfig, level: int, device: torch.device) -> torch.Tensor:

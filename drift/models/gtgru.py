@@ -131,7 +131,7 @@ class GTGRUDenoiser(Denoiser):
     def forward(
         self, x_t: torch.Tensor, t: torch.Tensor, enc: SceneEncoding, c_target: torch.Tensor
     ) -> torch.Tensor:
-        b, m, _ = x_t.shape
+        _b, m, _ = x_t.shape
         hsz = self.cfg.hidden
         cond = self.condition(t, enc, c_target)
         x_in = self.point_embed(x_t) + self.target_proj(c_target).unsqueeze(1)

@@ -21,6 +21,7 @@ batch 1 alone would eat most of the 30 ms latency budget.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -195,7 +196,7 @@ class SSPEncoder(SceneEncoder):
         super().__init__()
         self.cfg = cfg
         dims = [4] + [cfg.hidden] * cfg.layers
-        self.convs = nn.ModuleList(EdgeConv(a, b) for a, b in zip(dims[:-1], dims[1:], strict=True))
+        self.convs = nn.ModuleList(EdgeConv(a, b) for a, b in itertools.pairwise(dims))
         self.vel = VelocityCNN(cfg.vel_channels)
         self.fuse = nn.Sequential(
             nn.Linear(cfg.hidden + self.vel.out_dim, cfg.env_dim),

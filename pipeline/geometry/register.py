@@ -19,6 +19,7 @@ from pipeline.atomic import atomic_dir, params_hash, sha256_file, write_json
 from pipeline.cliutil import progress
 from pipeline.config import as_dict
 from pipeline.errors import MissingDataError
+from pipeline.geometry.deskew import Deskewer
 from pipeline.geometry.poses import (
     SOURCE_EMPTY,
     SOURCE_GAP,
@@ -73,8 +74,12 @@ class RegisterConfig:
         normal_radius_m: normal estimation radius on the local map.
         normal_max_nn: normal estimation neighbours.
         max_source_points: ICP uses at most this many (voxelized) scan points.
+        ground_share: at most this share of them from below ``ground_below_m``.
+        ground_below_m: sensor-frame z under which a point counts as ground-ish.
         min_range_m: drop returns closer than this (the robot's own body).
         seed: seed of the source point subsampling.
+        deskew: motion-compensate each sweep with odometry (needs t_offset).
+        deskew_bins: time slices per sweep for the compensation.
     """
 
     icp: bool = True
@@ -95,8 +100,12 @@ class RegisterConfig:
     normal_radius_m: float = 1.0
     normal_max_nn: int = 20
     max_source_points: int = 3000
+    ground_share: float = 0.3
+    ground_below_m: float = -0.3
     min_range_m: float = 1.0
     seed: int = 0
+    deskew: bool = True
+    deskew_bins: int = 10
 
     def icp_config(self) -> IcpConfig:
         return IcpConfig(
@@ -113,6 +122,8 @@ class RegisterConfig:
             normal_radius_m=self.normal_radius_m,
             normal_max_nn=self.normal_max_nn,
             max_source_points=self.max_source_points,
+            ground_share=self.ground_share,
+            ground_below_m=self.ground_below_m,
             min_range_m=self.min_range_m,
         )
 
@@ -186,13 +197,15 @@ def register_bag(
     tf_static = folder.tf_static()
     icp = LocalMapIcp(cfg.icp_config(), seed=cfg.seed) if cfg.icp else None
     vmap = VoxelMap(cfg.map_voxel_m)
+    deskewer = Deskewer(odom, cfg.deskew_bins) if cfg.deskew else None
+    n_deskewed = 0
     prev_odom: np.ndarray | None = None
     prev_ref: np.ndarray | None = None
     n_icp_tried = 0
 
     with progress() as bar:
         task = bar.add_task(f"register {folder.bag_id}", total=n)
-        for scan in folder.iter_scans():
+        for scan in folder.iter_scans(with_time=cfg.deskew):
             i = scan.index
             bar.advance(task)
             if not interp.inside[i]:
@@ -217,8 +230,12 @@ def register_bag(
                     )
                 t_base_lidar = extrinsics[frame]
                 source[i] = SOURCE_ODOM
+                xyz = scan.xyz
+                if deskewer is not None and scan.t_offset is not None:
+                    xyz = deskewer.apply(xyz, scan.t_offset, scan.stamp_ns, t_base_lidar)
+                    n_deskewed += 1
                 if icp is not None:
-                    prepared = icp.prepare(scan.xyz)
+                    prepared = icp.prepare(xyz)
                     res = icp.register(prepared, se3_compose(guess, t_base_lidar))
                     if np.isfinite(res.fitness):
                         n_icp_tried += 1
@@ -226,7 +243,7 @@ def register_bag(
                     pose = se3_compose(res.pose, se3_inverse(t_base_lidar))
                     if res.accepted:
                         source[i] = SOURCE_ICP
-                vmap.add(transform_points(se3_compose(pose, t_base_lidar), scan.xyz))
+                vmap.add(transform_points(se3_compose(pose, t_base_lidar), xyz))
             ref_pos[i], ref_q[i] = se3_parts(pose)
             prev_odom, prev_ref = t_odom, pose
     elapsed = time.perf_counter() - started
@@ -255,6 +272,7 @@ def register_bag(
         "counts": counts,
         "scans_outside_odometry": int(np.sum(~interp.inside)),
         "scans_across_odom_gaps": int(np.sum(interp.inside & gap)),
+        "scans_deskewed": n_deskewed,
         "icp": {
             "enabled": cfg.icp,
             "tried": n_icp_tried,

@@ -36,6 +36,8 @@ class IcpConfig:
     normal_max_nn: int
     max_source_points: int
     min_range_m: float
+    ground_share: float
+    ground_below_m: float
 
 
 @dataclass(frozen=True)
@@ -96,8 +98,7 @@ class LocalMapIcp:
         if self._target is not None and scan_vox.shape[0] > 0:
             src = scan_vox
             if src.shape[0] > cfg.max_source_points:
-                keep = self._rng.choice(src.shape[0], cfg.max_source_points, replace=False)
-                src = src[np.sort(keep)]
+                src = src[self._subsample(src)]
             source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
             reg = _REG.registration_icp(
                 source,
@@ -121,6 +122,26 @@ class LocalMapIcp:
             )
         self._maybe_add_keyframe(scan_vox, result.pose)
         return result
+
+    def _subsample(self, src: np.ndarray) -> np.ndarray:
+        """Indices of at most ``max_source_points`` points, ground capped at ``ground_share``.
+
+        Ground returns dominate a scan but only pin height, roll and pitch; the
+        structure above it is what fixes x, y and yaw, so it is kept first.
+        """
+        cfg = self.cfg
+        budget = cfg.max_source_points
+        low = np.flatnonzero(src[:, 2] < cfg.ground_below_m)
+        high = np.flatnonzero(src[:, 2] >= cfg.ground_below_m)
+        n_low = min(low.shape[0], max(int(cfg.ground_share * budget), budget - high.shape[0]))
+        n_high = min(high.shape[0], budget - n_low)
+        keep = np.concatenate(
+            [
+                self._rng.choice(low, n_low, replace=False),
+                self._rng.choice(high, n_high, replace=False),
+            ]
+        )
+        return np.sort(keep)
 
     def _maybe_add_keyframe(self, scan_vox: np.ndarray, pose: np.ndarray) -> None:
         if scan_vox.shape[0] == 0:

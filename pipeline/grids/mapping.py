@@ -60,6 +60,11 @@ class MapConfig:
         free_margin_m: beams are free only this far short of the first obstacle.
         min_hits: scans that must see an obstacle in a cell.
         occupied_ratio: hits / (hits + passes) needed to mark a cell occupied.
+        align_range_m: each scan's near ground returns (within this range) fit a
+            plane that removes the scan's height/tilt offset from the ground surface.
+        align_tolerance_m: residuals within this of their median count as ground
+            for that fit.
+        align_min_points: fewer near ground returns: no alignment.
         pad_m: grid margin beyond the farthest reachable return.
         free_check_radius_m: a pose needs a non-lethal cell within this radius.
         scan_stride: use every n-th scan (1 = all).
@@ -82,6 +87,9 @@ class MapConfig:
     free_margin_m: float = 0.15
     min_hits: int = 2
     occupied_ratio: float = 0.25
+    align_range_m: float = 12.0
+    align_tolerance_m: float = 0.3
+    align_min_points: int = 200
     pad_m: float = 1.0
     free_check_radius_m: float = 1.0
     scan_stride: int = 1
@@ -100,6 +108,9 @@ class MapConfig:
             free_margin_m=self.free_margin_m,
             min_hits=self.min_hits,
             occupied_ratio=self.occupied_ratio,
+            align_range_m=self.align_range_m,
+            align_tolerance_m=self.align_tolerance_m,
+            align_min_points=self.align_min_points,
         )
 
     @property

@@ -39,6 +39,9 @@ class EvidenceConfig:
     free_margin_m: float
     min_hits: int
     occupied_ratio: float
+    align_range_m: float
+    align_tolerance_m: float
+    align_min_points: int
 
 
 def grid_extent(
@@ -156,7 +159,7 @@ class OccupancyEvidence:
         cfg = self.cfg
         ok, r = self._in_range(sensor, pts)
         p, r = pts[ok], r[ok]
-        h = p[:, 2] - self.ground_height(p[:, :2])
+        h = self._height_above_ground(sensor, p, r)
         obstacle = (h >= cfg.obstacle_z_min_m) & (h <= cfg.obstacle_z_max_m)
         ground = np.abs(h) <= cfg.ground_tolerance_m
 
@@ -182,6 +185,28 @@ class OccupancyEvidence:
         empty = seen == 0
         free_r[empty] = np.minimum(np.roll(free_r, 1), np.roll(free_r, -1))[empty]
         self._add_passes(sensor, free_r.astype(np.float32))
+
+    def _height_above_ground(self, sensor: np.ndarray, p: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Height of each point above the ground surface, after aligning the scan to it.
+
+        The surface mixes every visit of a place; a scan whose registered height or
+        tilt is off by a few centimetres would lift its ground returns into the
+        obstacle band. A plane fitted to the scan's near ground residuals (dense
+        rings) takes that offset out before classifying.
+        """
+        cfg = self.cfg
+        h = p[:, 2] - self.ground_height(p[:, :2])
+        near = r <= cfg.align_range_m
+        if near.sum() < cfg.align_min_points:
+            return h
+        cand = near & (np.abs(h - np.median(h[near])) <= cfg.align_tolerance_m)
+        if cand.sum() < cfg.align_min_points:
+            return h
+        d = p[cand, :2] - sensor[:2]
+        a = np.column_stack([d, np.ones(d.shape[0])])
+        coef, *_ = np.linalg.lstsq(a, h[cand], rcond=None)
+        dd = p[:, :2] - sensor[:2]
+        return np.asarray(h - (dd @ coef[:2] + coef[2]))
 
     def _add_passes(self, sensor: np.ndarray, free_r: np.ndarray) -> None:
         res = self.cfg.resolution_m

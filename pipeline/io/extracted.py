@@ -43,6 +43,8 @@ class Scan:
     stamp_ns: int
     frame_id: str
     xyz: np.ndarray
+    # (N,) float32 seconds of each point after stamp_ns; only with iter_scans(with_time=True)
+    t_offset: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -112,25 +114,43 @@ class ExtractFolder:
         t = self.scans_table(columns=["n_points"])
         return np.asarray(t.column("n_points").to_numpy(), dtype=np.int64)
 
-    def iter_scans(self, batch_rows: int = 64) -> Iterator[Scan]:
-        """Stream scans in file order (memory bounded by ``batch_rows``)."""
+    def iter_scans(self, batch_rows: int = 64, with_time: bool = False) -> Iterator[Scan]:
+        """Stream scans in file order (memory bounded by ``batch_rows``).
+
+        With ``with_time`` each scan also carries its per-point ``t_offset``
+        (None for scans that recorded none).
+        """
         path = self.path / SCANS
         pf = pq.ParquetFile(path)
         check_version("scans", pf.schema_arrow.metadata, str(path))
         index = 0
         cols = ["stamp_ns", "frame_id", "n_points", "x", "y", "z"]
+        if with_time:
+            cols.append("t_offset")
         for batch in pf.iter_batches(batch_size=batch_rows, columns=cols):
             n = np.asarray(batch.column("n_points").to_numpy(), dtype=np.int64)
             offsets = np.concatenate([[0], np.cumsum(n)])
             xyz = np.stack([list_column(batch, c) for c in ("x", "y", "z")], axis=1)
             stamps = batch.column("stamp_ns").to_numpy()
             frames = batch.column("frame_id").to_pylist()
+            times: list[np.ndarray | None] = [None] * batch.num_rows
+            if with_time:
+                tcol = batch.column("t_offset")
+                valid = np.asarray(tcol.is_valid().to_numpy(zero_copy_only=False), dtype=bool)
+                lens = np.where(valid, n, 0)
+                t_off = np.concatenate([[0], np.cumsum(lens)])
+                flat = list_column(batch, "t_offset")
+                times = [
+                    flat[t_off[i] : t_off[i + 1]] if valid[i] else None
+                    for i in range(batch.num_rows)
+                ]
             for i in range(batch.num_rows):
                 yield Scan(
                     index=index,
                     stamp_ns=int(stamps[i]),
                     frame_id=str(frames[i] or ""),
                     xyz=xyz[offsets[i] : offsets[i + 1]],
+                    t_offset=times[i],
                 )
                 index += 1
 

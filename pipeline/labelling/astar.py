@@ -385,7 +385,8 @@ def segments_clear(blocked: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
         seg_parts.append(seg)
     seg_all = np.concatenate(seg_parts)
     t_all = np.concatenate(t_parts)
-    order = np.lexsort((t_all, seg_all))
+    # t lies in [0, 1]: one float key orders pieces by segment, then along it
+    order = np.argsort(seg_all + 0.5 * t_all, kind="stable")
     seg_all, t_all = seg_all[order], t_all[order]
     same = seg_all[1:] == seg_all[:-1]
     mid_seg = seg_all[1:][same]
@@ -405,8 +406,9 @@ def string_pull(cells: np.ndarray, lethal: np.ndarray) -> np.ndarray:
 
     From each kept vertex the path jumps to the farthest later cell that is visible
     along an unbroken run of visible candidates (checked in one vectorized batch at
-    geometric offsets, then refined cell by cell), so every kept segment avoids
-    ``lethal``. Consecutive cells of the input are always kept as a fallback.
+    geometric offsets, then refined between the last visible and the first blocked
+    offset), so every kept segment avoids ``lethal``. The next cell of the input is
+    always a valid fallback (consecutive cells are neighbours).
 
     Args:
         cells: (K, 2) int cell path.
@@ -415,39 +417,74 @@ def string_pull(cells: np.ndarray, lethal: np.ndarray) -> np.ndarray:
     Returns:
         (J, 2) int64 subset of ``cells`` (first and last kept), J <= K.
     """
-    path = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-    if len(path) <= 2:
-        return path.copy()
-    centres = path.astype(np.float64) + 0.5
-    last = len(path) - 1
-    keep = [0]
-    i = 0
-    while i < last:
-        cand = i + _PULL_OFFSETS[last - i >= _PULL_OFFSETS]
-        if cand[-1] != last:
-            cand = np.append(cand, last)
-        vis = segments_clear(
-            lethal, np.repeat(centres[i : i + 1], len(cand), axis=0), centres[cand]
-        )
-        # longest run of visible candidates starting at the nearest one
-        run = int(np.argmin(vis)) if not vis.all() else len(vis)
-        if run == 0:
-            j = i + 1
-        else:
-            lo = int(cand[run - 1])
-            hi = int(cand[run]) if run < len(cand) else lo + 1
+    return string_pull_many([cells], lethal)[0]
+
+
+def string_pull_many(paths: Sequence[np.ndarray], lethal: np.ndarray) -> list[np.ndarray]:
+    """:func:`string_pull` of many paths at once: one visibility batch per step for all."""
+    path = [np.asarray(c, dtype=np.int64).reshape(-1, 2) for c in paths]
+    centres = [p.astype(np.float64) + 0.5 for p in path]
+    keep: list[list[int]] = [[0] for _ in path]
+    cur = [0] * len(path)
+    active = [k for k, p in enumerate(path) if len(p) > 2]
+    while active:
+        # coarse stage: geometric offsets from every active path's current vertex
+        cands = []
+        for k in active:
+            i, last = cur[k], len(path[k]) - 1
+            c = i + _PULL_OFFSETS[last - i >= _PULL_OFFSETS]
+            cands.append(c if c[-1] == last else np.append(c, last))
+        vis_all = _visible(lethal, centres, active, cur, cands)
+        refine_k: list[int] = []
+        refine_c: list[np.ndarray] = []
+        fallback: dict[int, int] = {}
+        for k, c, vis in zip(active, cands, vis_all, strict=True):
+            run = int(np.argmin(vis)) if not vis.all() else len(vis)
+            if run == 0:
+                fallback[k] = cur[k] + 1
+                continue
+            lo = int(c[run - 1])
+            hi = int(c[run]) if run < len(c) else lo + 1
+            fallback[k] = lo
             if hi - lo > 1:
-                fine = np.unique(np.linspace(lo + 1, hi - 1, _PULL_REFINE).astype(np.int64))
-                vis_f = segments_clear(
-                    lethal, np.repeat(centres[i : i + 1], len(fine), axis=0), centres[fine]
+                refine_k.append(k)
+                refine_c.append(
+                    np.unique(np.linspace(lo + 1, hi - 1, _PULL_REFINE).astype(np.int64))
                 )
-                run_f = int(np.argmin(vis_f)) if not vis_f.all() else len(vis_f)
-                j = int(fine[run_f - 1]) if run_f > 0 else lo
-            else:
-                j = lo
-        keep.append(j)
-        i = j
-    return np.asarray(path[np.asarray(keep)])
+        if refine_k:
+            for k, c, vis in zip(
+                refine_k, refine_c, _visible(lethal, centres, refine_k, cur, refine_c), strict=True
+            ):
+                run = int(np.argmin(vis)) if not vis.all() else len(vis)
+                if run > 0:
+                    fallback[k] = int(c[run - 1])
+        for k in active:
+            cur[k] = fallback[k]
+            keep[k].append(cur[k])
+        active = [k for k in active if cur[k] < len(path[k]) - 1]
+    return [
+        np.asarray(p[np.asarray(kp)]) if len(p) > 2 else p.copy()
+        for p, kp in zip(path, keep, strict=True)
+    ]
+
+
+def _visible(
+    lethal: np.ndarray,
+    centres: list[np.ndarray],
+    which: list[int],
+    cur: list[int],
+    cands: list[np.ndarray],
+) -> list[np.ndarray]:
+    """Visibility from each path's current vertex to its candidates, in one batch."""
+    a = np.concatenate(
+        [
+            np.repeat(centres[k][cur[k] : cur[k] + 1], len(c), axis=0)
+            for k, c in zip(which, cands, strict=True)
+        ]
+    )
+    b = np.concatenate([centres[k][c] for k, c in zip(which, cands, strict=True)])
+    vis = segments_clear(lethal, a, b)
+    return np.split(vis, np.cumsum([len(c) for c in cands])[:-1])
 
 
 def arc_lengths(path_xy: np.ndarray) -> np.ndarray:
@@ -485,6 +522,30 @@ def cut_and_resample(path_xy: np.ndarray, max_arc_m: float = 15.0, n: int = 16) 
     cum_end = float(arc_lengths(path_xy)[-1])
     length = min(max_arc_m, cum_end)
     return resample_at(path_xy, length * np.arange(1, n + 1) / n)
+
+
+def polylines_clear(
+    lethal: np.ndarray,
+    origin: np.ndarray,
+    resolution: float,
+    lines: Sequence[np.ndarray],
+) -> np.ndarray:
+    """:func:`polyline_clear` of many world-frame polylines in one batch, (L,) bool."""
+    segs_a: list[np.ndarray] = []
+    segs_b: list[np.ndarray] = []
+    counts: list[int] = []
+    o = np.asarray(origin, dtype=np.float64)
+    for line in lines:
+        c = ((np.asarray(line, dtype=np.float64).reshape(-1, 2) - o) / resolution)[:, ::-1]
+        segs_a.append(c[:-1])
+        segs_b.append(c[1:])
+        counts.append(max(len(c) - 1, 0))
+    if not lines or sum(counts) == 0:
+        return np.ones(len(lines), dtype=bool)
+    ok = segments_clear(lethal, np.concatenate(segs_a), np.concatenate(segs_b))
+    owner = np.repeat(np.arange(len(lines)), counts)
+    bad = np.bincount(owner, weights=(~ok).astype(np.float64), minlength=len(lines))
+    return np.asarray(bad == 0)
 
 
 def polyline_clear(

@@ -32,6 +32,8 @@ LABELS = "labels.parquet"
 PLOT = "labels.png"
 OCCUPANCY = "occupancy.npz"
 INPUTS_KEY = "inputs_hash"
+#: bump when labelling logic changes what it writes, so re-runs do not skip stale labels
+STAGE_VERSION = "1"
 
 
 @dataclass
@@ -72,7 +74,7 @@ def inputs_hash(
     folder: ExtractFolder, register_dir: Path, map_dir: Path, params: dict[str, Any]
 ) -> str:
     """Hash of everything a bag's labels depend on."""
-    h = hashlib.sha256(params_hash(params).encode())
+    h = hashlib.sha256(f"{STAGE_VERSION}:{params_hash(params)}".encode())
     for path in (
         folder.path / SCANS,
         folder.path / ODOM,
@@ -164,7 +166,8 @@ def label_bag(
         is_test = np.full(len(anchors), bag_is_test)
     labels = plan_labels(ctx, anchors.pose, is_test, split, cfg, _bag_seed(cfg.seed, folder.bag_id))
     result.anchors = int(ok.sum())
-    result.anchors_dropped["anchor_in_obstacle"] += int((~ok).sum())
+    if (~ok).any():
+        result.anchors_dropped["anchor_in_obstacle"] += int((~ok).sum())
     result.labels_dropped.update(
         {k: v for k, v in labels.dropped.items() if k != "anchor_in_obstacle"}
     )

@@ -8,13 +8,14 @@ from each goal gives the optimal path from every anchor of the group to it
 own goals, which is the paper's protocol taken literally, at the cost of one search
 per label.
 
-Goals are drawn uniformly in the allowed annulus around the group's first anchor
-(area-uniform radius, uniform angle) and rejected until one is a free cell (grid
-free and not lethal), reachable (same 4-connected passable component as the
-anchors: with corner cutting forbidden this is exactly reachability under the 8-
-connected moves), within the distance rule for every anchor of the group, not in a
-test block for train anchors, and not already used by the group. Rejections are
-counted by reason; ``unreachable`` counts goals re-sampled because no path exists.
+Goals are drawn uniformly, without replacement, among the free cells (grid free and
+not lethal) in the allowed annulus around the group's first anchor, and re-drawn
+(up to ``max_goal_tries``) until one is reachable (same 4-connected passable
+component as the anchors: with corner cutting forbidden this is exactly
+reachability under the 8-connected moves), within the distance rule for every
+anchor of the group, not in a test block for train anchors, and not already used by
+the group. Rejections are counted by reason; ``unreachable`` counts goals re-sampled
+because no path exists.
 
 A label: the cell path, string-pulled with ``pull_margin_m`` of extra clearance,
 starting at the anchor's exact position, moved to the anchor frame, cut at
@@ -40,8 +41,8 @@ from pipeline.labelling.astar import (
     arc_lengths,
     cut_and_resample,
     path_length_m,
-    polyline_clear,
-    string_pull,
+    polylines_clear,
+    string_pull_many,
 )
 
 if TYPE_CHECKING:
@@ -49,10 +50,9 @@ if TYPE_CHECKING:
     from pipeline.labelling.config import LabelConfig
     from pipeline.labelling.split import BlockSplit
 
-# candidate goals drawn per vectorized batch while rejection sampling
-_DRAW_BATCH = 64
-# string-pull only this multiple of max_arc_m of the raw path (the pulled arc is shorter)
-_PULL_PREFIX = 2.0
+# string-pull only this multiple of max_arc_m of the raw path first (the pulled arc is
+# shorter than the raw one; the whole path is pulled when the prefix falls short)
+_PULL_PREFIX = 1.3
 
 
 def to_local(pose: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -106,6 +106,8 @@ class MapContext:
     pull_blocked: np.ndarray
     snap_index: np.ndarray
     snap_dist_m: np.ndarray
+    free_cells: np.ndarray
+    free_xy: np.ndarray
     graph: GridGraph
     cost_scale: float
 
@@ -121,6 +123,8 @@ class MapContext:
         finite = occ.cost[passable]
         # typical cost per cell of travel, to turn a straight distance into a search limit
         scale = 1.0 + float(np.median(finite)) if finite.size else 1.0
+        # goal candidates: known free cells outside the inflation
+        free_cells = np.argwhere((occ.grid == FREE) & passable)
         return cls(
             occ=occ,
             passable=passable,
@@ -128,6 +132,8 @@ class MapContext:
             pull_blocked=pull_blocked,
             snap_index=np.asarray(index),
             snap_dist_m=np.asarray(dist) * occ.resolution,
+            free_cells=free_cells,
+            free_xy=occ.cell_to_world(free_cells).astype(np.float32),
             graph=GridGraph.build(occ.cost, occ.lethal),
             cost_scale=scale,
         )
@@ -147,34 +153,60 @@ def finish_label(
     ctx: MapContext, pose: np.ndarray, cells: np.ndarray, cfg: LabelConfig
 ) -> tuple[np.ndarray | None, str]:
     """String-pull, cut and resample one cell path; None with the reason when it fails."""
+    return finish_labels(ctx, pose[None, :], [cells], cfg)[0]
+
+
+def finish_labels(
+    ctx: MapContext, poses: np.ndarray, paths: list[np.ndarray], cfg: LabelConfig
+) -> list[tuple[np.ndarray | None, str]]:
+    """:func:`finish_label` for many (pose, cell path) pairs, batching the grid checks."""
     occ = ctx.occ
     res = occ.resolution
-    steps = np.linalg.norm(np.diff(cells, axis=0), axis=1) if len(cells) > 1 else np.zeros(0)
-    cum = np.concatenate([[0.0], np.cumsum(steps)]) * res
-    n_prefix = int(np.searchsorted(cum, _PULL_PREFIX * cfg.max_arc_m)) + 1
-    start_cell = occ.world_to_cell(pose[:2])
-    start_in_lethal = bool(
-        not occ.inside(start_cell) or occ.lethal[int(start_cell[0]), int(start_cell[1])]
-    )
-    for pulled in (True, False):
-        prefix = cells[:n_prefix]
-        if pulled:
-            sub = string_pull(prefix, ctx.pull_blocked)
-            if arc_lengths(occ.cell_to_world(sub))[-1] < cfg.max_arc_m and n_prefix < len(cells):
-                sub = string_pull(cells, ctx.pull_blocked)
-        else:
-            sub = cells
-        world = occ.cell_to_world(sub)
-        world[0] = pose[:2]
-        if len(world) == 1:
-            world = np.vstack([world, occ.cell_to_world(sub[-1:])])
-        traj = cut_and_resample(to_local(pose, world), cfg.max_arc_m, cfg.horizon)
-        line = to_world(pose, traj)
-        # a snapped anchor starts inside the inflation: check from its first waypoint
-        check = line if start_in_lethal else np.vstack([pose[None, :2], line])
-        if polyline_clear(occ.lethal, occ.origin, res, check):
-            return traj, ""
-    return None, "label_collides"
+    n = len(paths)
+    prefixes: list[np.ndarray] = []
+    for cells in paths:
+        steps = np.linalg.norm(np.diff(cells, axis=0), axis=1) if len(cells) > 1 else np.zeros(0)
+        cum = np.concatenate([[0.0], np.cumsum(steps)]) * res
+        prefixes.append(cells[: int(np.searchsorted(cum, _PULL_PREFIX * cfg.max_arc_m)) + 1])
+    pulled = string_pull_many(prefixes, ctx.pull_blocked)
+    short = [
+        i
+        for i in range(n)
+        if len(prefixes[i]) < len(paths[i])
+        and arc_lengths(occ.cell_to_world(pulled[i]))[-1] < cfg.max_arc_m
+    ]
+    if short:
+        for i, p in zip(
+            short, string_pull_many([paths[i] for i in short], ctx.pull_blocked), strict=True
+        ):
+            pulled[i] = p
+    start = occ.world_to_cell(poses[:, :2])
+    inside = occ.inside(start)
+    sc = np.where(inside[:, None], start, 0)
+    start_in_lethal = ~inside | occ.lethal[sc[:, 0], sc[:, 1]]
+    out: list[tuple[np.ndarray | None, str]] = [(None, "label_collides")] * n
+    todo = list(range(n))
+    for attempt in (pulled, paths):  # the pulled path, then the raw cell path
+        trajs: list[np.ndarray] = []
+        lines: list[np.ndarray] = []
+        for i in todo:
+            world = occ.cell_to_world(attempt[i])
+            world[0] = poses[i, :2]
+            if len(world) == 1:
+                world = np.vstack([world, occ.cell_to_world(attempt[i][-1:])])
+            traj = cut_and_resample(to_local(poses[i], world), cfg.max_arc_m, cfg.horizon)
+            line = to_world(poses[i], traj)
+            # a snapped anchor starts inside the inflation: check from its first waypoint
+            trajs.append(traj)
+            lines.append(line if start_in_lethal[i] else np.vstack([poses[i, None, :2], line]))
+        ok = polylines_clear(occ.lethal, occ.origin, res, lines)
+        for i, traj, good in zip(todo, trajs, ok, strict=True):
+            if good:
+                out[i] = (traj, "")
+        todo = [i for i, good in zip(todo, ok, strict=True) if not good]
+        if not todo:
+            break
+    return out
 
 
 def _group(order: np.ndarray, keys: np.ndarray, size: int) -> list[np.ndarray]:
@@ -201,46 +233,44 @@ def draw_goal(
     max_tries: int,
     tries: Counter[str],
 ) -> tuple[int, int] | None:
-    """Rejection-sample one goal cell for a group of anchors (rules in the module docstring)."""
-    occ = ctx.occ
-    drawn = 0
+    """Draw one goal cell for a group of anchors (rules in the module docstring)."""
     centre = anchors_xy[0]
-    while drawn < max_tries:
-        n = min(_DRAW_BATCH, max_tries - drawn)
-        r = np.sqrt(rng.uniform(rmin**2, rmax**2, n))
-        a = rng.uniform(-math.pi, math.pi, n)
-        xy = centre + np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
-        cells = occ.world_to_cell(xy)
-        inside = occ.inside(cells)
-        c = np.where(inside[:, None], cells, 0)
-        free = inside & (occ.grid[c[:, 0], c[:, 1]] == FREE) & ctx.passable[c[:, 0], c[:, 1]]
-        reach = free & (ctx.component[c[:, 0], c[:, 1]] == component)
-        centres = occ.cell_to_world(c)
-        d = np.linalg.norm(centres[:, None, :] - anchors_xy[None, :, :], axis=-1)
-        in_range = (d.min(axis=1) >= rmin) & (d.max(axis=1) <= rmax)
-        not_test = ~avoid_test.is_test(centres) if avoid_test is not None else np.ones(n, bool)
-        fresh = np.array([(int(p[0]), int(p[1])) not in used for p in c])
-        checks = (
-            ("not_free", free),
-            ("unreachable", reach),
-            ("out_of_range", in_range),
-            ("in_test_block", not_test),
-            ("duplicate", fresh),
-        )
-        good = free & reach & in_range & not_test & fresh
-        hit = int(np.argmax(good)) if good.any() else n
-        # count each rejected draw before the accepted one under its first failed check
-        for i in range(hit):
-            for name, ok in checks:
-                if not ok[i]:
-                    tries[name] += 1
-                    break
-        drawn += hit + (1 if hit < n else 0)
-        if hit < n:
-            tries["accepted"] += 1
-            return (int(c[hit, 0]), int(c[hit, 1]))
-    tries["exhausted"] += 1
-    return None
+    d0 = np.hypot(ctx.free_xy[:, 0] - centre[0], ctx.free_xy[:, 1] - centre[1])
+    pool = np.flatnonzero((d0 >= rmin) & (d0 <= rmax))
+    if len(pool) == 0:
+        tries["no_free_cell_in_range"] += 1
+        return None
+    # draws without replacement, uniform over the free cells of the first anchor's annulus
+    picks = pool[rng.choice(len(pool), size=min(max_tries, len(pool)), replace=False)]
+    cells = ctx.free_cells[picks]
+    centres = ctx.free_xy[picks].astype(np.float64)
+    reach = ctx.component[cells[:, 0], cells[:, 1]] == component
+    d = np.linalg.norm(centres[:, None, :] - anchors_xy[None, :, :], axis=-1)
+    in_range = (d.min(axis=1) >= rmin) & (d.max(axis=1) <= rmax)
+    n = len(picks)
+    not_test = ~avoid_test.is_test(centres) if avoid_test is not None else np.ones(n, bool)
+    taken = {(int(a), int(b)) for a, b in used}
+    fresh = np.array([(int(p[0]), int(p[1])) not in taken for p in cells], dtype=bool)
+    checks = (
+        ("unreachable", reach),
+        ("out_of_range", in_range),
+        ("in_test_block", not_test),
+        ("duplicate", fresh),
+    )
+    good = reach & in_range & not_test & fresh
+    hit = int(np.argmax(good)) if good.any() else n
+    # count each rejected draw before the accepted one under its first failed check
+    failed = np.full(hit, "", dtype=object)
+    for name, ok in checks:
+        fresh_fail = ~ok[:hit] & (failed == "")
+        failed[fresh_fail] = name
+        if fresh_fail.any():
+            tries[name] += int(fresh_fail.sum())
+    if hit == n:
+        tries["exhausted"] += 1
+        return None
+    tries["accepted"] += 1
+    return (int(cells[hit, 0]), int(cells[hit, 1]))
 
 
 def plan_labels(
@@ -312,11 +342,11 @@ def plan_labels(
                 searches += 1
                 for i, p in zip(missing, again, strict=True):
                     paths[i] = p
-            for a_idx, cells in zip(grp, paths, strict=True):
-                if cells is None:
-                    dropped["unreachable"] += 1
-                    continue
-                traj, why = finish_label(ctx, pose[a_idx], cells, cfg)
+            reached = [i for i, p in enumerate(paths) if p is not None]
+            found = [p for p in paths if p is not None]
+            dropped["unreachable"] += len(paths) - len(found)
+            finished = finish_labels(ctx, pose[grp[reached]], found, cfg)
+            for a_idx, cells, (traj, why) in zip(grp[reached], found, finished, strict=True):
                 if traj is None:
                     dropped[why] += 1
                     continue

@@ -9,9 +9,9 @@ Choices the design leaves open, written down here:
 
 - ``width_m``: rays stop at occupied cells (``grid == 100``) of the un-inflated grid.
   Unknown cells (and cells off the grid) do not stop a ray unless
-  ``unknown_blocks_width`` is set: an aggregated map leaves unknown gaps between
-  LiDAR rings on open ground, and counting those as walls would flag open fields as
-  narrow. The path direction at a waypoint is the central difference of its
+  ``unknown_blocks_width`` is set: an aggregated map can leave unknown gaps between
+  LiDAR rings on open ground and in shadows, and counting those as walls would flag
+  open fields as narrow. The path direction at a waypoint is the central difference of its
   neighbours (the origin counts as the point before ``w_1``).
 - ``clutter``: a cell is inside the disc when its centre is; ``None`` when the disc
   holds no known cell.
@@ -47,6 +47,10 @@ METRICS: tuple[str, ...] = ("width_m", "clutter", "expert_jerk", "length_ratio")
 JERK_INTERPOLATIONS: tuple[str, ...] = ("cubic", "linear")
 # length_ratio searches A* paths up to this multiple of the expert's arc length
 REACH_FACTOR = 2.0
+# width rays are sampled this often (in cells), so a span is measured to a quarter cell
+RAY_STEP_CELLS = 0.25
+# tangents shorter than this (m) have no direction
+MIN_TANGENT_M = 1e-9
 
 
 class Mode(StrEnum):
@@ -199,9 +203,10 @@ def width_m(
     norm = np.linalg.norm(tangent, axis=1)
     heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
     # a stationary stretch has no direction: fall back to the robot's heading
-    tangent = np.where(norm[:, None] > 1e-9, tangent / np.maximum(norm, 1e-12)[:, None], heading)
+    moving = norm[:, None] > MIN_TANGENT_M
+    tangent = np.where(moving, tangent / np.maximum(norm, MIN_TANGENT_M)[:, None], heading)
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)  # left of the path
-    step = occ.resolution / 4.0
+    step = occ.resolution * RAY_STEP_CELLS
     dist = np.arange(0.0, cap_m + step / 2, step)
     sides = np.array([1.0, -1.0])
     rays = (

@@ -43,6 +43,8 @@ BASE_FRAME = "base_link"
 # rows converted to Arrow at a time
 _BATCH_ROWS = 128
 _MB = 1 << 20
+#: bump when sharding logic changes what it writes, so re-runs do not skip stale shards
+STAGE_VERSION = "1"
 
 
 def label_bags(labels_root: Path) -> list[str]:
@@ -67,7 +69,7 @@ def inputs_hash(
     params: dict[str, Any],
 ) -> str:
     """Hash of the params and every file the shards are made from."""
-    h = hashlib.sha256(params_hash(params).encode())
+    h = hashlib.sha256(f"{STAGE_VERSION}:{params_hash(params)}".encode())
     for bag in bags:
         for path in (
             labels_root / bag / LABELS,

@@ -10,6 +10,9 @@ Outputs in ``out_dir`` for world ``i`` (stem ``world_{i:03d}``):
 - ``truth/<stem>.occupancy.npz``: ``grid`` (uint8, 100 where an obstacle occupies the
   robot's height band, else 0), ``origin`` (float64 (2,)) and ``resolution``, in the
   odom frame with the ``[iy, ix]`` convention of :mod:`pipeline.grids.occupancy_map`;
+- stamps: a sweep's header stamp is its start and its ``time`` field counts from there;
+  it is logged when complete (stamp + 1/rate_hz). Odometry, /tf and /cmd_vel are logged
+  at their stamps; /tf_static once at the start (latched / transient-local).
 - ``sim_manifest.json``: the config and its hash (a re-run with the same config skips),
   per-world message counts, route events and timings.
 
@@ -67,8 +70,8 @@ def occupancy_in_odom(world: World, cfg: SimConfig, d: Drive) -> tuple[np.ndarra
     turns = round(yaw0 / (np.pi / 2)) % 4
     blocked = world.blocked(cfg.band_low_m, cfg.band_high_m)
     grid = np.where(blocked, OCCUPIED, 0).astype(np.uint8)
-    # odom = R(-yaw0) (world - start); rotating the array by -turns quarter turns does that
-    rot = np.rot90(grid, k=-turns)
+    # odom = R(-yaw0) (world - start): with [iy, ix] arrays that is np.rot90 by +turns
+    rot = np.rot90(grid, k=turns)
     h, w = world.shape
     corners = world.origin + np.array([[0, 0], [w, 0], [0, h], [w, h]]) * world.resolution
     c, s = np.cos(yaw0), np.sin(yaw0)

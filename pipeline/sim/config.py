@@ -64,14 +64,14 @@ class SimConfig:
     detour_prob: float = 0.35
     loop_prob: float = 0.2
     swerves_per_100m: float = 1.2
-    swerve_amplitude_m: float = 0.65
-    swerve_wavelength_m: float = 1.8
+    swerve_length_m: float = 20.0  # long enough to fill a 15 m expert segment
+    swerve_period_s: float = 1.2  # one left-right cycle of the operator's stick
     cmd_vel_hz: float = 20.0
 
     # --- odometry (/odometry/filtered); also the control and ground-truth rate ---
     odom_hz: float = 50.0
     odom_scale_sigma: float = 0.01  # wheel-slip scale error, per drive
-    yaw_bias_sigma_rps: float = 0.00025  # initial gyro/yaw-rate bias
+    yaw_bias_sigma_rps: float = 0.0002  # initial gyro/yaw-rate bias
     yaw_bias_walk_rps_sqrt_s: float = 0.00001  # random walk of that bias
     odom_speed_noise_mps: float = 0.01
     odom_yaw_rate_noise_rps: float = 0.005

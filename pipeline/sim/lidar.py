@@ -1,16 +1,18 @@
 """A Velodyne VLP-16 ray-cast against a :class:`~pipeline.sim.world.World`, vectorized.
 
-All 16 lasers of one firing column share a horizontal direction, so the cast
-marches the columns (1800 per sweep at 0.2 deg), not the rays: every step
-advances all live columns at once. Far from obstacles a column jumps by the
-horizontal distance to the nearest obstacle cell (a 2-D distance field); near
-one it checks a block of fine samples against every ring's height at once.
-The ground, a smooth heightfield, is intersected separately on a coarser
-sample grid with linear refinement of the crossing.
+Every ray of a sweep (16 x 1800 at 0.2 deg) is marched at once in numpy; the
+only Python loop is over march steps, each of which advances all live rays.
+A ray far from anything jumps by a distance field: the horizontal distance to
+the nearest obstacle cell whose top reaches above the highest level the ray
+stays over during the jump, so rays above low clutter or under open sky take
+long strides. Near an obstacle a ray checks a block of fine samples against
+the cells' height intervals. The ground, a smooth heightfield, is intersected
+separately on a coarser sample grid with linear refinement of the crossing.
 
 Points are in the sensor frame at their own firing time, as the velodyne driver
-publishes them: the robot's motion during the sweep shows in the cloud and in
-the per-point ``time`` (seconds since the sweep start, which is the header stamp).
+publishes them: each column is cast from the sensor pose at its firing time, so
+the robot's motion during the sweep shows in the cloud as well as in the
+per-point ``time`` (seconds since the sweep start, which is the header stamp).
 """
 
 from __future__ import annotations
@@ -29,21 +31,23 @@ if TYPE_CHECKING:
 
 GROUND_STEP_M = 1.0
 FINE_BLOCK = 8  # samples per fine block
-FINE_STEP_CELLS = 1.0  # fine sample spacing, in cells
+FINE_STEP_CELLS = 1.0  # fine sample spacing, in cells (obstacles are >= 2 cells thick)
 MAX_MARCH_ITER = 4000
-PAD_CELLS = 40
-INTENSITY_NOISE = 3.0  # > a fine block plus the longest jump past the world's edge, in cells
-JUMP_LEVELS_M = (
-    0.6,
-    1.2,
-    2.0,
-    3.0,
-    5.0,
-)  # heights above the lowest ground with their own distance field
-# reflectivity per material (0-255 scale of the driver's intensity)
-REFLECTIVITY = np.array([18.0, 35.0, 22.0, 55.0, 28.0, 80.0, 95.0], dtype=np.float32)
-_MATERIAL_COUNT = 7
-assert len(REFLECTIVITY) == _MATERIAL_COUNT == Material.BUILDING + 1
+PAD_CELLS = 40  # free border: more than a fine block past the world's edge, in cells
+INTENSITY_NOISE = 3.0
+# heights above the lowest ground that get their own distance field
+JUMP_LEVELS_M = (0.6, 1.2, 2.0, 3.0, 5.0)
+# reflectivity per material, on the 0-255 scale of the driver's intensity
+_REFLECTIVITY = {
+    Material.GROUND: 18.0,
+    Material.TRUNK: 35.0,
+    Material.FOLIAGE: 22.0,
+    Material.ROCK: 55.0,
+    Material.BUSH: 28.0,
+    Material.WALL: 80.0,
+    Material.BUILDING: 95.0,
+}
+REFLECTIVITY = np.array([_REFLECTIVITY[m] for m in sorted(_REFLECTIVITY)], dtype=np.float32)
 
 
 def point_dtype(padded: bool) -> np.dtype:
@@ -108,12 +112,6 @@ class Lidar:
         self.ground_min = float(world.ground.min())
         self.ground_max = float(world.ground.max())
 
-    def _cell(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Flat index into the padded grid; points must lie within the padding."""
-        ix = ((x - self.origin[0]) * (1.0 / self.res)).astype(np.int32)
-        iy = ((y - self.origin[1]) * (1.0 / self.res)).astype(np.int32)
-        return np.asarray(iy * np.int32(self.pw) + ix)
-
     def _cell_clipped(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         ix = np.clip(((x - self.origin[0]) / self.res).astype(np.int64), 0, self.pw - 1)
         iy = np.clip(((y - self.origin[1]) / self.res).astype(np.int64), 0, self.ph - 1)
@@ -174,56 +172,64 @@ class Lidar:
         n_rays = c_n * k_n
         r_hit = np.full(n_rays, np.inf, dtype=np.float32)
         hit_cell = np.zeros(n_rays, dtype=np.int64)
-        # march every ray on its own: each jumps as far as its own height allows
+        # march every ray on its own: each jumps as far as its own height allows. The state
+        # of live rays is kept compacted, positions in cell units of the padded grid.
         ray_col = np.repeat(np.arange(c_n), k_n)
-        rox = ox[ray_col].astype(np.float32)
-        roy = oy[ray_col].astype(np.float32)
-        roz = oz[ray_col].astype(np.float32)
-        rdx = dx[ray_col].astype(np.float32)
-        rdy = dy[ray_col].astype(np.float32)
-        rt = tan_el.ravel().astype(np.float32)
-        r = np.zeros(n_rays, dtype=np.float32)
-        act = np.flatnonzero(limit > 0)
+        inv = 1.0 / self.res
+        idx = np.flatnonzero(limit > 0)
+        cx = ((ox - self.origin[0]) * inv)[ray_col][idx].astype(np.float32)
+        cy = ((oy - self.origin[1]) * inv)[ray_col][idx].astype(np.float32)
+        cdx = (dx * inv)[ray_col][idx].astype(np.float32)
+        cdy = (dy * inv)[ray_col][idx].astype(np.float32)
+        rz = oz[ray_col][idx].astype(np.float32)
+        rt = tan_el.ravel()[idx].astype(np.float32)
+        lim = limit[idx]
+        r = np.zeros(idx.size, dtype=np.float32)
         step = FINE_STEP_CELLS * self.res
         js = (np.arange(FINE_BLOCK) * step).astype(np.float32)
         res = np.float32(self.res)
         levels = self.levels.astype(np.float32)
+        pw = np.int32(self.pw)
+        lo_c = (self.inside_min - self.origin) * inv
+        hi_c = (self.inside_max - self.origin) * inv
         for _ in range(MAX_MARCH_ITER):
-            if act.size == 0:
+            if idx.size == 0:
                 break
-            ra, ta = r[act], rt[act]
-            cell = self._cell(rox[act] + ra * rdx[act], roy[act] + ra * rdy[act])
-            z = roz[act] + ra * ta
+            px, py = cx + r * cdx, cy + r * cdy
+            cell = py.astype(np.int32) * pw + px.astype(np.int32)
+            z = rz + r * rt
             # the highest level below the ray; a falling ray may only jump until it reaches it
             lvl = np.searchsorted(levels, z, side="right") - 1
             jump = self.dist_stack[lvl * self.n_cells + cell] - res
-            falling = ta < 0
+            falling = np.flatnonzero(rt < 0)
             jump[falling] = np.minimum(
-                jump[falling], (z[falling] - levels[lvl[falling]]) / -ta[falling]
+                jump[falling], (z[falling] - levels[lvl[falling]]) / -rt[falling]
             )
             far = jump > 1.5 * res
             # a jump never passes an obstacle cell: its nearest point is >= d - res/sqrt(2) away
-            r[act[far]] += jump[far]
-            near = act[~far]
+            r = np.where(far, r + jump, r)
+            near = np.flatnonzero(~far)
+            done = np.zeros(idx.size, dtype=bool)
             if near.size:
                 rj = r[near, None] + js[None]
-                cells = self._cell(
-                    rox[near, None] + rj * rdx[near, None], roy[near, None] + rj * rdy[near, None]
-                )
-                zj = roz[near, None] + rj * rt[near, None]
+                cells = (cy[near, None] + rj * cdy[near, None]).astype(np.int32) * pw
+                cells += (cx[near, None] + rj * cdx[near, None]).astype(np.int32)
+                zj = rz[near, None] + rj * rt[near, None]
                 hit = (zj >= self.flat_bottom[cells]) & (zj <= self.flat_top[cells])
-                hit &= rj < limit[near, None]
+                hit &= rj < lim[near, None]
                 first = np.argmax(hit, axis=1)
                 got = np.flatnonzero(hit[np.arange(near.size), first])
-                r_hit[near[got]] = rj[got, first[got]]
-                hit_cell[near[got]] = cells[got, first[got]]
+                r_hit[idx[near[got]]] = rj[got, first[got]]
+                hit_cell[idx[near[got]]] = cells[got, first[got]]
+                done[near[got]] = True
                 r[near] += np.float32(FINE_BLOCK * step)
-            qx, qy = rox[act] + r[act] * rdx[act], roy[act] + r[act] * rdy[act]
+            px, py = cx + r * cdx, cy + r * cdy
             # nothing stands outside the world; its ground was intersected above
-            alive = ~np.isfinite(r_hit[act]) & (r[act] < limit[act])
-            alive &= (qx >= self.inside_min[0]) & (qx <= self.inside_max[0])
-            alive &= (qy >= self.inside_min[1]) & (qy <= self.inside_max[1])
-            act = act[alive]
+            alive = ~done & (r < lim) & (px >= lo_c[0]) & (px <= hi_c[0])
+            alive &= (py >= lo_c[1]) & (py <= hi_c[1])
+            if not alive.all():
+                idx, cx, cy, cdx, cdy = idx[alive], cx[alive], cy[alive], cdx[alive], cdy[alive]
+                rz, rt, lim, r = rz[alive], rt[alive], lim[alive], r[alive]
         r_obs = r_hit.astype(np.float64).reshape(c_n, k_n)
         mat = self.flat_mat[hit_cell].reshape(c_n, k_n)
         ground_first = r_g < r_obs

@@ -1,10 +1,12 @@
 """The Husky-like robot: a pure-pursuit driver on the route, limits, terrain attitude, odometry.
 
 The driver (the simulated teleoperator) commands ``cmd_vel`` from a lookahead
-point on the route; the base follows it within its acceleration and yaw-rate
-limits. Odometry integrates the measured wheel speed and yaw rate with a
-per-drive scale error and a random-walk yaw-rate bias, so it drifts away from
-the ground truth while agreeing with it at the first stamp.
+point on the route, slows down in tight places, and on the route's swerve
+stretches throws the stick full left and right; the base follows the command
+within its acceleration and yaw-rate limits. Odometry integrates the measured
+wheel speed and yaw rate with a per-drive scale error and a random-walk yaw-rate
+bias, so it drifts away from the ground truth while agreeing with it at the first
+stamp.
 """
 
 from __future__ import annotations
@@ -111,6 +113,8 @@ def drive(
     yaw = start_yaw(route)
     v = w = 0.0
     i_near = 0
+    swerve = route.swerve if route.swerve is not None else np.zeros(len(path), dtype=bool)
+    t_swerve: float | None = None
     for k in range(n):
         hi = min(i_near + window, len(path))
         d2 = (path[i_near:hi, 0] - x) ** 2 + (path[i_near:hi, 1] - y) ** 2
@@ -136,6 +140,20 @@ def drive(
             if abs(kappa) * v_des > cfg.max_yaw_rate_rps:
                 v_des = cfg.max_yaw_rate_rps / abs(kappa)
             v_cmd, w_cmd = float(v_des), float(v_des * kappa)
+            if swerve[i_near]:
+                # a hard swerve: full stick left and right, pursuit keeps the mean on the route
+                if t_swerve is None:
+                    t_swerve = k * dt
+                phase = np.sin(2 * np.pi * (k * dt - t_swerve) / cfg.swerve_period_s)
+                w_cmd = float(
+                    np.clip(
+                        w_cmd + np.sign(phase) * cfg.max_yaw_rate_rps,
+                        -cfg.max_yaw_rate_rps,
+                        cfg.max_yaw_rate_rps,
+                    )
+                )
+            else:
+                t_swerve = None
         out["v_cmd"][k], out["w_cmd"][k] = v_cmd, w_cmd
         v += float(np.clip(v_cmd - v, -cfg.max_decel_mps2 * dt, cfg.max_accel_mps2 * dt))
         w += float(np.clip(w_cmd - w, -cfg.max_yaw_accel_rps2 * dt, cfg.max_yaw_accel_rps2 * dt))

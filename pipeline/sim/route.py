@@ -3,7 +3,10 @@
 Legs are planned with Dijkstra (scipy's compiled csgraph) on a coarse routing
 grid whose cells keep the robot's radius plus a margin from every obstacle, with
 a cost that grows near obstacles so the route keeps to the middle of passages.
-The result is a smooth polyline sampled every ``ROUTE_STEP_M``.
+The result is a smooth polyline sampled every ``ROUTE_STEP_M``, with the
+operator's habits put in: wide sideways detours and full loops (so the driven
+path is much longer than the shortest one), and stretches with room on both
+sides marked for hard swerves, which the driver performs by steering.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ CENTRE_DECAY_M = 0.6
 DETOUR_BASE_M = (5.0, 7.0)  # the stretch of route a detour replaces
 DETOUR_OFFSET_M = (4.0, 6.0)  # how far sideways it goes
 LOOP_RADIUS_M = (1.8, 2.5)
-SWERVE_CYCLES = 10  # ~18 m: long enough to fill a 15 m expert segment
+SWERVE_ROOM_M = 0.9  # clearance beyond the robot's own a swerve stretch needs
 SWERVE_TRIES = 12
 
 
@@ -38,6 +41,7 @@ class Route:
 
     xy: np.ndarray  # (N, 2) world metres, ROUTE_STEP_M apart
     events: list[tuple[str, float]]  # (kind, arc length in m where it starts)
+    swerve: np.ndarray | None = None  # (N,) bool: the driver swerves hard here
 
 
 class Clearance:
@@ -155,13 +159,14 @@ def _normals(xy: np.ndarray) -> np.ndarray:
     return np.stack([-d[:, 1], d[:, 0]], axis=1)
 
 
-def _try_detour(
-    cl: Clearance, xy: np.ndarray, rng: np.random.Generator
-) -> tuple[np.ndarray, float] | None:
+Edit = tuple[np.ndarray, int, int]  # the new polyline and the [start, end) it changed
+
+
+def _try_detour(cl: Clearance, xy: np.ndarray, rng: np.random.Generator) -> Edit | None:
     """Replace a short stretch by a wide sideways bow, so the driven path is much longer."""
     base = float(rng.uniform(*DETOUR_BASE_M))
     n_base = int(base / ROUTE_STEP_M)
-    if len(xy) < n_base + 20:
+    if len(xy) < n_base + 21:
         return None
     i = int(rng.integers(10, len(xy) - n_base - 10))
     p, q = xy[i], xy[i + n_base]
@@ -174,14 +179,12 @@ def _try_detour(
         ctrl = 2 * d - 0.5 * (p + q)
         bow = (1 - t) ** 2 * p + 2 * (1 - t) * t * ctrl + t**2 * q
         if _clear_path(cl, bow, extra=0.1):
-            new = np.concatenate([xy[:i], resample(bow), xy[i + n_base + 1 :]])
-            return new, float(i * ROUTE_STEP_M)
+            bow = resample(bow)
+            return np.concatenate([xy[:i], bow, xy[i + n_base + 1 :]]), i, i + len(bow)
     return None
 
 
-def _try_loop(
-    cl: Clearance, xy: np.ndarray, rng: np.random.Generator
-) -> tuple[np.ndarray, float] | None:
+def _try_loop(cl: Clearance, xy: np.ndarray, rng: np.random.Generator) -> Edit | None:
     """Insert one full circle beside the route (the operator circles to look around)."""
     if len(xy) < 40:
         return None
@@ -199,25 +202,22 @@ def _try_loop(
     circle = centre + radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
     if not _clear_path(cl, circle, extra=0.2):
         return None
-    return np.concatenate([xy[:i], circle, xy[i + 1 :]]), float(i * ROUTE_STEP_M)
+    return np.concatenate([xy[:i], circle, xy[i + 1 :]]), i, i + len(circle)
 
 
-def _try_swerve(
-    cl: Clearance, xy: np.ndarray, rng: np.random.Generator, amp: float, wavelength: float
-) -> tuple[np.ndarray, float] | None:
-    """Add a few hard left-right swerves where the route has room for them."""
-    n = int(SWERVE_CYCLES * wavelength / ROUTE_STEP_M)
-    if len(xy) < n + 20:
+def _find_swerve(
+    cl: Clearance, xy: np.ndarray, busy: np.ndarray, rng: np.random.Generator, length_m: float
+) -> tuple[int, int] | None:
+    """A stretch of route with room either side for hard swerves, clear of other manoeuvres."""
+    n = int(length_m / ROUTE_STEP_M)
+    if len(xy) < n + 21:
         return None
     i = int(rng.integers(10, len(xy) - n - 10))
-    s = np.arange(n) * ROUTE_STEP_M
-    # a raised-cosine envelope brings the swerve in and out without a step
-    env = np.sin(np.pi * s / s[-1]) ** 0.5
-    off = amp * env * np.sin(2 * np.pi * s / wavelength)
-    seg = xy[i : i + n] + off[:, None] * _normals(xy)[i : i + n]
-    if not _clear_path(cl, seg, extra=0.2):
+    if busy[i - 10 : i + n + 10].any():
         return None
-    return np.concatenate([xy[:i], seg, xy[i + n :]]), float(i * ROUTE_STEP_M)
+    if not np.all(cl.at(xy[i : i + n]) > cl.limit + SWERVE_ROOM_M):
+        return None
+    return i, i + n
 
 
 def plan_route(
@@ -236,7 +236,8 @@ def plan_route(
     while len(order) < 4 * len(seq):
         order += seq[::-1][1:] + seq[1:]
     pieces: list[np.ndarray] = []
-    events: list[tuple[str, float]] = []
+    tags: list[np.ndarray] = []
+    marks: list[tuple[str, np.ndarray]] = []
     total = 0.0
     cur = gates[order[0]]
     for gi in order[1:]:
@@ -251,27 +252,43 @@ def plan_route(
             leg = leg[cl.at(leg) > cl.limit]
             if len(leg) < 2:
                 continue
-        # the operator's habits, applied to open stretches of this leg
+        tag = np.zeros(len(leg), dtype=bool)
+        # the operator's habits, applied to this leg
         for kind, prob in (("detour", cfg.detour_prob), ("loop", cfg.loop_prob)):
             if rng.random() >= prob:
                 continue
             got = _try_detour(cl, leg, rng) if kind == "detour" else _try_loop(cl, leg, rng)
-            if got is not None:
-                leg, at = got
-                events.append((kind, total + at))
+            if got is not None and not tag[max(got[1] - 10, 0) : got[1] + 10].any():
+                leg, i0, i1 = got
+                tail = tag[len(tag) - (len(leg) - i1) :]
+                tag = np.concatenate([tag[:i0], np.ones(i1 - i0, dtype=bool), tail])
+                marks.append((kind, leg[i0].copy()))
         pieces.append(leg)
+        tags.append(tag)
         total += float(np.sum(np.hypot(*np.diff(leg, axis=0).T)))
         cur = leg[-1]
     if not pieces:
-        return Route(xy=np.repeat(gates[0][None], 2, axis=0), events=events)
-    xy = resample(np.concatenate(pieces))
-    # hard swerves are long (they fill an expert segment), so they go on the whole route
+        return Route(xy=np.repeat(gates[0][None], 2, axis=0), events=[])
+    raw = np.concatenate(pieces)
+    xy = resample(raw)
+    s_raw = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(raw, axis=0).T))])
+    s_new = np.linspace(0.0, s_raw[-1], len(xy))
+    busy = np.interp(s_new, s_raw, np.concatenate(tags).astype(np.float64)) > 0
+    # hard swerves are long (they fill an expert segment), so they go on the whole route;
+    # the driver does them by steering, so the route only marks where there is room
+    swerves: list[tuple[int, int]] = []
     for _ in range(int(rng.poisson(cfg.swerves_per_100m * total / 100.0))):
         for _attempt in range(SWERVE_TRIES):
-            got = _try_swerve(cl, xy, rng, cfg.swerve_amplitude_m, cfg.swerve_wavelength_m)
-            if got is not None:
-                xy, at = got
-                events.append(("swerve", at))
+            span = _find_swerve(cl, xy, busy, rng, cfg.swerve_length_m)
+            if span is not None:
+                busy[span[0] : span[1]] = True
+                swerves.append(span)
+                marks.append(("swerve", xy[span[0]].copy()))
                 break
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    swerve_mask = np.zeros(len(xy), dtype=bool)
+    for i0, i1 in swerves:
+        swerve_mask[i0:i1] = True
+    events = [(kind, float(arc[int(np.argmin(np.hypot(*(xy - p).T)))])) for kind, p in marks]
     events.sort(key=lambda e: e[1])
-    return Route(xy=xy, events=events)
+    return Route(xy=xy, events=events, swerve=swerve_mask)

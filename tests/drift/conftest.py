@@ -13,8 +13,7 @@ the ground-truth path bends around the post with a lateral detour. Fixtures:
 from __future__ import annotations
 
 import json
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -22,6 +21,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from schemas import schema_metadata, spec
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 HORIZON = 16
 
@@ -111,8 +113,13 @@ def _table(rows: list[dict[str, Any]], split: str) -> pa.Table:
 
 
 def write_dataset(
-    root: Path, n_train: int = 48, n_test: int = 16, n_challenge: int = 8, seed: int = 0,
-    n_ground: int = 60, shards_per_split: int = 2,
+    root: Path,
+    n_train: int = 48,
+    n_test: int = 16,
+    n_challenge: int = 8,
+    seed: int = 0,
+    n_ground: int = 60,
+    shards_per_split: int = 2,
 ) -> Path:
     """Write a fabricated dataset directory and return it."""
     rng = np.random.default_rng(seed)
@@ -130,6 +137,15 @@ def write_dataset(
     info = {"schema_version": spec("samples").version, "counts": counts, "bag_ids": ["fab0000-sim"]}
     (root / "meta" / "info.json").write_text(json.dumps(info))
     return root
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_thread() -> None:
+    """One torch thread: the CI box has 2 shared cores, and OpenMP spin-waits under
+    oversubscription made 2-thread runs many times slower than 1-thread runs."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

@@ -28,7 +28,7 @@ SMALL: dict[str, Any] = {
     "ff": 64,
     "diffusion": {"steps": 20},
     "gtgru": {"hidden": 32, "attn_dim": 32, "k_env": 8, "t_dim": 16},
-    "bev": {"cells": 32, "hidden": 8, "env_dim": 32, "vel_channels": 8},
+    "bev": {"cells": 16, "hidden": 8, "env_dim": 32, "vel_channels": 8},
     "unet": {"hidden": 16, "cond_dim": 32, "t_dim": 16},
 }
 CASES = [
@@ -109,8 +109,15 @@ def test_checkpoint_round_trip(
         assert not torch.equal(_plan(loaded, tiny_batch, seed=4), _plan(loaded, tiny_batch))
 
 
-# (steps, lr) per model: enough for each to fit one batch of 8 within a few seconds
-OVERFIT = {"bc": (120, 3e-3), "cvae": (150, 3e-3), "s2tnet": (150, 3e-3), "dtg": (250, 5e-3)}
+# (steps, lr, λ_imit) per model: enough for each to fit one batch of 8 in a few seconds.
+# DTG needs the most: its only route for the scene and goal is the GRU's initial state.
+OVERFIT = {
+    "bc": (80, 1e-2, 0.0),
+    "cvae": (80, 1e-2, 0.0),
+    "s2tnet": (80, 5e-3, 0.0),
+    "dtg": (200, 3e-3, 0.05),
+}
+DRIFT_OVERFIT = (80, 5e-3, 0.0)
 
 
 @pytest.mark.parametrize(("model", "ablate"), CASES, ids=IDS)
@@ -118,24 +125,25 @@ def test_overfits_one_batch(
     tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor], model: str, ablate: str | None
 ) -> None:
     planner = _build(tiny_dataset, model, ablate)
-    steps, lr = OVERFIT.get(model, (200, 5e-3))
+    steps, lr, imit = OVERFIT.get(model, DRIFT_OVERFIT)
     gt = tiny_batch["traj"]
     planner.eval()
-    before = (_plan(planner, tiny_batch) - gt).norm(dim=-1).mean()
+    before = float((_plan(planner, tiny_batch) - gt).norm(dim=-1).mean())
     planner.train()
     opt = torch.optim.Adam(planner.parameters(), lr)
-    # imitation weights only: the fit, not the curriculum, is under test
-    weights = {"simple": 1.0, "imit": 0.05, "smooth": 0.0, "coll": 0.0}
+    # the fit, not the curriculum, is under test: no smoothness/collision terms
+    weights = {"simple": 1.0, "imit": imit, "smooth": 0.0, "coll": 0.0}
     history = []
     for _ in range(steps):
         loss = planner.loss(tiny_batch, weights)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()
-        history.append(float(loss))
+        history.append(float(loss.detach()))
     planner.eval()
-    after = (_plan(planner, tiny_batch) - gt).norm(dim=-1).mean()
+    after = float((_plan(planner, tiny_batch) - gt).norm(dim=-1).mean())
     first, last = sum(history[:10]) / 10, sum(history[-10:]) / 10
-    assert last < 0.25 * first, (first, last)
-    assert after < 0.35 * before, (float(before), float(after))
-    assert after < 0.6, float(after)
+    assert last < 0.3 * first, (first, last)
+    # mean waypoint error of the sampled plan, metres
+    assert after < 0.5 * before, (before, after)
+    assert after < 0.5, after

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -21,6 +21,9 @@ from drift.data import (
 )
 from drift.errors import DataError, DataNotFoundError
 from schemas import SchemaVersionError
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 
 def test_rows_are_views_of_the_arrow_buffers(tiny_dataset: Path) -> None:
@@ -101,11 +104,11 @@ def test_normalizer_rejects_bad_stats() -> None:
 def test_missing_inputs(tmp_path: Path, tiny_dataset: Path) -> None:
     with pytest.raises(DataNotFoundError, match="shards directory not found"):
         ShardDataset(tmp_path / "nope", "train")
-    with pytest.raises(DataNotFoundError, match="no \\*.parquet shards"):
+    with pytest.raises(DataNotFoundError, match=r"no \*\.parquet shards"):
         ShardDataset(tmp_path, "train")
     with pytest.raises(DataError, match="unknown split"):
         ShardDataset(tiny_dataset, "val")
-    with pytest.raises(DataNotFoundError, match="meta/stats.json"):
+    with pytest.raises(DataNotFoundError, match=r"meta/stats\.json"):
         load_stats(tmp_path)
     (tmp_path / "meta").mkdir()
     (tmp_path / "meta" / "stats.json").write_text("{nope")
@@ -131,7 +134,12 @@ def test_version_and_corruption_checks(tmp_path: Path, tiny_dataset: Path) -> No
 
 
 def test_stats_nested_and_scalar_forms() -> None:
-    stats = {"features": {"traj_gt": {"min": -2.0, "max": 10.0}, "vel_hist": {"mean": [0.1] * 20, "std": [1.0] * 20}}}
+    stats = {
+        "features": {
+            "traj_gt": {"min": -2.0, "max": 10.0},
+            "vel_hist": {"mean": [0.1] * 20, "std": [1.0] * 20},
+        }
+    }
     norm = Normalizer.from_stats(json.loads(json.dumps(stats)))
     assert norm.traj_lo.tolist() == [-2.0, -2.0] and norm.traj_hi.tolist() == [10.0, 10.0]
     assert norm.vel_mean.shape == (2,)

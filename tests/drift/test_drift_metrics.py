@@ -52,7 +52,9 @@ def test_densify_spacing() -> None:
 
 def test_summary_and_sanity_checks() -> None:
     goal = np.array([[10.0, 0.0], [10.0, 0.0]])
-    gt = np.stack([_line((5.0, 2.0), 8)[0].tolist() + (_line((5.0, -2.0), 8)[0] + [5, 2]).tolist()] * 2)
+    gt = np.stack(
+        [_line((5.0, 2.0), 8)[0].tolist() + (_line((5.0, -2.0), 8)[0] + [5, 2]).tolist()] * 2
+    )
     obst = [np.array([[5.0, 0.0, 0.5]]), np.zeros((0, 3))]
     cfg = M.MetricsConfig()
     s = M.sanity_ground_truth(gt, goal, obst, cfg)

@@ -1,8 +1,7 @@
 from __future__ import annotations
 
 import importlib.util
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 import torch
@@ -15,6 +14,9 @@ from drift.models.gtgru import GTGRUConfig, GTGRUDenoiser
 from drift.models.registry import build_planner, planner_from_checkpoint, save_checkpoint
 from drift.models.ssp import SSPConfig, SSPEncoder, knn_indices, voxelize
 
+if TYPE_CHECKING:
+    from pathlib import Path
+
 SMALL: dict[str, Any] = {
     "ssp": {"hidden": 16, "layers": 2, "max_nodes": 64, "env_dim": 32, "vel_channels": 8},
     "gtgru": {"hidden": 32, "attn_dim": 16, "k_env": 8, "t_dim": 16},
@@ -23,9 +25,7 @@ SMALL: dict[str, Any] = {
 
 
 def test_voxelize_hand_case() -> None:
-    pts = torch.tensor(
-        [[[0.01, 0.01, 0.0], [0.05, 0.11, 0.1], [1.0, 1.0, 0.0], [9.0, 9.0, 9.0]]]
-    )
+    pts = torch.tensor([[[0.01, 0.01, 0.0], [0.05, 0.11, 0.1], [1.0, 1.0, 0.0], [9.0, 9.0, 9.0]]])
     mask = torch.tensor([[True, True, True, False]])
     cent, count, nmask = voxelize(pts, mask, 0.2, 10)
     assert cent.shape == (1, 2, 3) and nmask.tolist() == [[True, True]]
@@ -46,7 +46,7 @@ def test_voxelize_batches_and_empty_clouds() -> None:
     pts = torch.randn(3, 50, 3) * 5
     mask = torch.ones(3, 50, dtype=torch.bool)
     mask[1] = False
-    cent, count, nmask = voxelize(pts, mask, 0.2, 64)
+    _cent, count, nmask = voxelize(pts, mask, 0.2, 64)
     assert not bool(nmask[1].any()) and bool(nmask[0].any()) and bool(nmask[2].any())
     assert float(count[0].sum()) == 50.0
     _, _, none = voxelize(pts, torch.zeros(3, 50, dtype=torch.bool), 0.2, 64)
@@ -77,11 +77,15 @@ def test_ssp_shapes_and_goal_not_in_c_env(tiny_batch: dict[str, torch.Tensor]) -
 
 def _encoding(far_value: float) -> SceneEncoding:
     g = torch.Generator().manual_seed(1)
-    near = torch.rand(1, 19, 3, generator=g) * torch.tensor([10.0, 4.0, 1.0]) - torch.tensor([0, 2.0, 0])
+    near = torch.rand(1, 19, 3, generator=g) * torch.tensor([10.0, 4.0, 1.0]) - torch.tensor(
+        [0, 2.0, 0]
+    )
     xyz = torch.cat([near, torch.tensor([[[100.0, 100.0, 0.5]]])], dim=1)
     nodes = torch.randn(1, 20, 16, generator=g)
     nodes[0, 19] = far_value
-    return SceneEncoding(nodes, xyz, torch.ones(1, 20, dtype=torch.bool), torch.randn(1, 32, generator=g))
+    return SceneEncoding(
+        nodes, xyz, torch.ones(1, 20, dtype=torch.bool), torch.randn(1, 32, generator=g)
+    )
 
 
 def test_knn_attention_ignores_far_nodes() -> None:
@@ -106,14 +110,30 @@ def test_attention_ablation_removes_d_m() -> None:
     den = GTGRUDenoiser(GTGRUConfig(hidden=32, use_attention=False), 16, 32)
     assert not hasattr(den, "q")
     enc = _encoding(0.0)
-    out = den(torch.randn(2, 16, 2), torch.tensor([1, 5]), SceneEncoding(
-        enc.nodes.expand(2, -1, -1), enc.node_xyz.expand(2, -1, -1),
-        enc.node_mask.expand(2, -1), enc.c_env.expand(2, -1)), torch.zeros(2, 2))
+    out = den(
+        torch.randn(2, 16, 2),
+        torch.tensor([1, 5]),
+        SceneEncoding(
+            enc.nodes.expand(2, -1, -1),
+            enc.node_xyz.expand(2, -1, -1),
+            enc.node_mask.expand(2, -1),
+            enc.c_env.expand(2, -1),
+        ),
+        torch.zeros(2, 2),
+    )
     assert out.shape == (2, 16, 2)
     # nodes do not enter at all without attention
-    out2 = den(torch.randn(2, 16, 2), torch.tensor([1, 5]), SceneEncoding(
-        enc.nodes.expand(2, -1, -1) * 0, enc.node_xyz.expand(2, -1, -1),
-        enc.node_mask.expand(2, -1), enc.c_env.expand(2, -1)), torch.zeros(2, 2))
+    out2 = den(
+        torch.randn(2, 16, 2),
+        torch.tensor([1, 5]),
+        SceneEncoding(
+            enc.nodes.expand(2, -1, -1) * 0,
+            enc.node_xyz.expand(2, -1, -1),
+            enc.node_mask.expand(2, -1),
+            enc.c_env.expand(2, -1),
+        ),
+        torch.zeros(2, 2),
+    )
     assert out2.shape == out.shape
 
 
@@ -136,7 +156,9 @@ def test_diffusion_schedule_and_steps() -> None:
         torch.testing.assert_close(out, target)
 
 
-def test_planner_loss_and_seeded_sampling(tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]) -> None:
+def test_planner_loss_and_seeded_sampling(
+    tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]
+) -> None:
     torch.manual_seed(0)
     p = build_planner("drift", None, SMALL, load_stats(tiny_dataset))
     losses = p.loss(tiny_batch)
@@ -165,7 +187,10 @@ def test_checkpoint_round_trip_gives_identical_plans(
     assert meta["ablate"] == "attention"
     g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
     torch.testing.assert_close(
-        p.sample(tiny_batch, steps=3, generator=g()), q.sample(tiny_batch, steps=3, generator=g()), rtol=0, atol=0
+        p.sample(tiny_batch, steps=3, generator=g()),
+        q.sample(tiny_batch, steps=3, generator=g()),
+        rtol=0,
+        atol=0,
     )
 
 
@@ -204,6 +229,8 @@ def test_ablations_build_and_plan(
     module = {"gnn": "drift.models.bev", "gtgru": "drift.models.unet1d"}[ablate]
     if importlib.util.find_spec(module) is None:
         pytest.skip(f"{module} not written yet")
-    p = build_planner("drift", ablate, {**SMALL, "bev": {"cells": 16, "hidden": 8}}, load_stats(tiny_dataset))
+    p = build_planner(
+        "drift", ablate, {**SMALL, "bev": {"cells": 16, "hidden": 8}}, load_stats(tiny_dataset)
+    )
     p.loss(tiny_batch)["loss"].backward()
     assert p.eval().sample(tiny_batch, steps=2).shape == (8, 16, 2)

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pyarrow.parquet as pq
 import pytest
@@ -16,6 +16,9 @@ from drift.cli import app
 from drift.data import ShardDataset, collate, load_stats
 from drift.models.registry import build_planner
 from drift.train import lr_factor, train_config
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 TINY_MODEL = {
     "ssp": {"hidden": 16, "layers": 2, "max_nodes": 64, "env_dim": 32, "vel_channels": 8},
@@ -32,10 +35,14 @@ def test_overfits_one_small_batch(tiny_dataset: Path) -> None:
         ds = ShardDataset(tiny_dataset, "train")
         batch = collate([ds[i] for i in range(4)])
         rep = {k: v.repeat(4, *([1] * (v.dim() - 1))) for k, v in batch.items()}
-        p = build_planner("drift", None, {**TINY_MODEL, "loss": {"imit": 1.0}}, load_stats(tiny_dataset))
-        steps = 200
+        p = build_planner(
+            "drift", None, {**TINY_MODEL, "loss": {"imit": 1.0}}, load_stats(tiny_dataset)
+        )
+        steps = 150
         opt = torch.optim.AdamW(p.parameters(), lr=1e-2, weight_decay=0.0)
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps)))
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps))
+        )
         for _ in range(steps):
             p.train()
             loss = p.loss(rep)["loss"]
@@ -96,11 +103,18 @@ def params(tmp_path: Path) -> Path:
                             "val_steps": 2,
                             "checkpoint_every": 3,
                             "device": "cpu",
+                            "threads": 1,
                             "model": TINY_MODEL,
                         }
                     },
                 },
-                "eval": {"steps": 2, "batch_size": 16, "latency_runs": 2, "plot_samples": 4, "device": "cpu"},
+                "eval": {
+                    "steps": 2,
+                    "batch_size": 16,
+                    "latency_runs": 2,
+                    "plot_samples": 4,
+                    "device": "cpu",
+                },
                 "plan": {"steps": 2, "device": "cpu"},
             }
         )
@@ -111,7 +125,19 @@ def params(tmp_path: Path) -> Path:
 def test_cli_train_eval_plan(tmp_path: Path, tiny_dataset: Path, params: Path) -> None:
     runner = CliRunner()
     run = tmp_path / "runs" / "drift"
-    res = runner.invoke(app, ["train", str(tiny_dataset), "--out", str(run), "--max-steps", "4", "--params", str(params)])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(tiny_dataset),
+            "--out",
+            str(run),
+            "--max-steps",
+            "4",
+            "--params",
+            str(params),
+        ],
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout.strip().splitlines()[-1])
     assert summary["steps"] == 4 and summary["samples_per_s"] > 0
@@ -122,28 +148,101 @@ def test_cli_train_eval_plan(tmp_path: Path, tiny_dataset: Path, params: Path) -
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["model"] == "drift" and cfg["step"] == 4 and cfg["ablate"] is None
 
-    res = runner.invoke(app, ["train", str(tiny_dataset), "--out", str(run), "--max-steps", "6", "--resume", "--params", str(params)])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(tiny_dataset),
+            "--out",
+            str(run),
+            "--max-steps",
+            "6",
+            "--resume",
+            "--params",
+            str(params),
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert json.loads((run / "config.json").read_text())["step"] == 6
 
     out = run / "eval_test" / "metrics.json"
-    res = runner.invoke(app, ["eval", str(run), str(tiny_dataset), "--split", "test", "--out", str(out), "--params", str(params)])
+    res = runner.invoke(
+        app,
+        [
+            "eval",
+            str(run),
+            str(tiny_dataset),
+            "--split",
+            "test",
+            "--out",
+            str(out),
+            "--params",
+            str(params),
+        ],
+    )
     assert res.exit_code == 0, res.output
     m = json.loads(out.read_text())
-    keys = {"model", "ablate", "split", "n", "FDE", "LF", "LF_abs_dev", "Jerk", "jerk_dt", "PCR", "ISR",
-            "latency_s", "latency_device", "latency_threads", "sampler", "steps"}
+    keys = {
+        "model",
+        "ablate",
+        "split",
+        "n",
+        "FDE",
+        "LF",
+        "LF_abs_dev",
+        "Jerk",
+        "jerk_dt",
+        "PCR",
+        "ISR",
+        "latency_s",
+        "latency_device",
+        "latency_threads",
+        "sampler",
+        "steps",
+    }
     assert keys <= set(m) and m["n"] == 16 and m["split"] == "test" and m["steps"] == 2
     per = pq.read_table(out.parent / "per_sample.parquet")
-    assert per.column_names == ["sample_id", "fde", "collided", "success", "jerk", "lf"] and per.num_rows == 16
+    assert (
+        per.column_names == ["sample_id", "fde", "collided", "success", "jerk", "lf"]
+        and per.num_rows == 16
+    )
     assert (out.parent / "trajectories.png").stat().st_size > 1000
     # the same seed gives the same numbers
-    res2 = runner.invoke(app, ["eval", str(run), str(tiny_dataset), "--split", "test", "--out", str(tmp_path / "m2.json"), "--params", str(params)])
+    res2 = runner.invoke(
+        app,
+        [
+            "eval",
+            str(run),
+            str(tiny_dataset),
+            "--split",
+            "test",
+            "--out",
+            str(tmp_path / "m2.json"),
+            "--params",
+            str(params),
+        ],
+    )
     assert res2.exit_code == 0 and json.loads((tmp_path / "m2.json").read_text())["FDE"] == m["FDE"]
 
     mcap = tmp_path / "plans.mcap"
     png = tmp_path / "plans.png"
-    res = runner.invoke(app, ["plan", str(run), "--dataset", str(tiny_dataset), "--samples", "test-00001,train-00002",
-                              "--out", str(mcap), "--png", str(png), "--params", str(params)])
+    res = runner.invoke(
+        app,
+        [
+            "plan",
+            str(run),
+            "--dataset",
+            str(tiny_dataset),
+            "--samples",
+            "test-00001,train-00002",
+            "--out",
+            str(mcap),
+            "--png",
+            str(png),
+            "--params",
+            str(params),
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert png.stat().st_size > 1000
     with mcap.open("rb") as fh:
@@ -162,29 +261,69 @@ def test_plan_messages_decode(tmp_path: Path) -> None:
 
     pts = np.random.default_rng(0).normal(size=(30, 3)).astype(np.float32)
     traj = M.straight_line(np.array([[4.0, 1.0]]))[0]
-    write_mcap(tmp_path / "p.mcap", [{"stamp_ns": 5_000_000_001, "points": pts, "plan": traj, "gt": traj}])
+    write_mcap(
+        tmp_path / "p.mcap", [{"stamp_ns": 5_000_000_001, "points": pts, "plan": traj, "gt": traj}]
+    )
     store = get_typestore(Stores.ROS2_HUMBLE)
     with (tmp_path / "p.mcap").open("rb") as fh:
         msgs = {ch.topic: (sc.name, m) for sc, ch, m in make_reader(fh).iter_messages()}
     cloud = store.deserialize_cdr(msgs["/drift/cloud"][1].data, "sensor_msgs/msg/PointCloud2")
     np.testing.assert_array_equal(np.frombuffer(bytes(cloud.data), "<f4").reshape(-1, 3), pts)
     path = store.deserialize_cdr(msgs["/drift/plan"][1].data, "nav_msgs/msg/Path")
-    assert len(path.poses) == 17 and path.header.stamp.sec == 5 and path.header.frame_id == "base_link"
+    assert (
+        len(path.poses) == 17 and path.header.stamp.sec == 5 and path.header.frame_id == "base_link"
+    )
     assert path.poses[-1].pose.position.x == pytest.approx(4.0)
 
 
 def test_cli_errors(tmp_path: Path, tiny_dataset: Path, params: Path) -> None:
     runner = CliRunner()
-    res = runner.invoke(app, ["train", str(tmp_path / "nope"), "--out", str(tmp_path / "r"), "--params", str(params)])
+    res = runner.invoke(
+        app,
+        ["train", str(tmp_path / "nope"), "--out", str(tmp_path / "r"), "--params", str(params)],
+    )
     assert res.exit_code == 3 and res.stderr.startswith("error: ") and "Traceback" not in res.stderr
     res = runner.invoke(app, ["eval", str(tmp_path), str(tiny_dataset), "--params", str(params)])
     assert res.exit_code == 3 and "not a checkpoint folder" in res.stderr
-    res = runner.invoke(app, ["train", str(tiny_dataset), "--out", str(tmp_path / "r2"), "--resume", "--params", str(params)])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(tiny_dataset),
+            "--out",
+            str(tmp_path / "r2"),
+            "--resume",
+            "--params",
+            str(params),
+        ],
+    )
     assert res.exit_code == 7 and "nothing to resume" in res.stderr
-    res = runner.invoke(app, ["train", str(tiny_dataset), "--out", str(tmp_path / "r3"), "--params", str(tmp_path / "missing.yaml")])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(tiny_dataset),
+            "--out",
+            str(tmp_path / "r3"),
+            "--params",
+            str(tmp_path / "missing.yaml"),
+        ],
+    )
     assert res.exit_code == 3 and "params file not found" in res.stderr
     if not torch.cuda.is_available():
-        res = runner.invoke(app, ["train", str(tiny_dataset), "--out", str(tmp_path / "r4"), "--device", "cuda", "--params", str(params)])
+        res = runner.invoke(
+            app,
+            [
+                "train",
+                str(tiny_dataset),
+                "--out",
+                str(tmp_path / "r4"),
+                "--device",
+                "cuda",
+                "--params",
+                str(params),
+            ],
+        )
         assert res.exit_code == 6 and "no CUDA device" in res.stderr
 
 
@@ -192,7 +331,22 @@ def test_plan_unknown_sample(tmp_path: Path, tiny_dataset: Path, params: Path) -
     from drift.models.registry import save_checkpoint
 
     stats = load_stats(tiny_dataset)
-    save_checkpoint(tmp_path / "ck", build_planner("drift", None, TINY_MODEL, stats), {"model": "drift"}, stats)
-    res = CliRunner().invoke(app, ["plan", str(tmp_path / "ck"), "--dataset", str(tiny_dataset), "--samples", "nope-1",
-                                   "--out", str(tmp_path / "x.mcap"), "--params", str(params)])
+    save_checkpoint(
+        tmp_path / "ck", build_planner("drift", None, TINY_MODEL, stats), {"model": "drift"}, stats
+    )
+    res = CliRunner().invoke(
+        app,
+        [
+            "plan",
+            str(tmp_path / "ck"),
+            "--dataset",
+            str(tiny_dataset),
+            "--samples",
+            "nope-1",
+            "--out",
+            str(tmp_path / "x.mcap"),
+            "--params",
+            str(params),
+        ],
+    )
     assert res.exit_code == 6 and "no sample with id nope-1" in res.stderr

@@ -18,6 +18,7 @@ from pipeline.labelling.astar import (
     paths_to_goal,
     segments_clear,
     string_pull,
+    string_pull_many,
 )
 
 
@@ -230,3 +231,19 @@ def test_cut_and_resample_short_path_ends_at_goal() -> None:
     steps = np.linalg.norm(np.diff(np.vstack([[0, 0], out]), axis=0), axis=1)
     # evenly spaced by arc length: chords are at most the arc step of 7/16
     assert steps.max() <= 7.0 / 16 + 1e-9 and steps.min() > 0
+
+
+def test_batched_string_pull_equals_one_by_one() -> None:
+    rng = np.random.default_rng(11)
+    lethal = rng.random((60, 60)) < 0.12
+    cost = np.where(lethal, np.inf, 0.0).astype(np.float32)
+    free = np.argwhere(~lethal)
+    paths = []
+    for _ in range(12):
+        s, g = free[rng.integers(len(free))], free[rng.integers(len(free))]
+        p = astar(cost, lethal, (int(s[0]), int(s[1])), (int(g[0]), int(g[1])))
+        if p is not None:
+            paths.append(p)
+    batched = string_pull_many(paths, lethal)
+    for p, b in zip(paths, batched, strict=True):
+        np.testing.assert_array_equal(string_pull(p, lethal), b)

@@ -181,3 +181,14 @@ def test_force_and_format_subset(tmp_path: Path) -> None:
     again = simulate(cfg, tmp_path, force=True)
     assert again == first and first[0].stat().st_mtime_ns != mtime
     assert first[0].read_bytes() == data  # deterministic: the same bytes again
+
+
+def test_padded_point_layout(tmp_path: Path) -> None:
+    cfg = SimConfig(seed=3, worlds=1, duration_s=0.3, formats=("ros2_sqlite3",), padded_points=True)
+    (path,) = simulate(cfg, tmp_path)
+    _, cloud = _read_rosbags(path)["/velodyne_points"][0]
+    assert cloud.point_step == 32  # type: ignore[attr-defined]
+    offsets = {f.name: f.offset for f in cloud.fields}  # type: ignore[attr-defined]
+    assert offsets == {"x": 0, "y": 4, "z": 8, "intensity": 16, "ring": 20, "time": 24}
+    pts = np.frombuffer(bytes(cloud.data), dtype=point_dtype(True))  # type: ignore[attr-defined]
+    assert len(pts) == cloud.width and pts["ring"].max() <= 15  # type: ignore[attr-defined]

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from pipeline.sim.api import occupancy_in_odom
 from pipeline.sim.config import SimConfig
 from pipeline.sim.robot import Drive, drive
 from pipeline.sim.route import Clearance, Route, plan_route
@@ -86,3 +87,30 @@ def test_drive_is_deterministic_and_drift_follows_its_params() -> None:
     x, y, _, _ = c.truth_in_odom()
     # without noise the odometry integrates the true twist: it stays on the truth
     assert np.hypot(x - c.odom_x, y - c.odom_y).max() < 0.02
+
+
+@pytest.mark.parametrize("quarter_turns", [0, 1, 2, 3])
+def test_occupancy_side_file_is_the_world_in_the_odom_frame(
+    setup: tuple[World, Clearance, Route, Drive], quarter_turns: int
+) -> None:
+    world, *_, d = setup
+    yaw = d.yaw.copy()
+    yaw[0] = quarter_turns * np.pi / 2
+    turned = dataclasses.replace(d, yaw=yaw)
+    grid, origin = occupancy_in_odom(world, CFG, turned)
+    x0, y0, _, yaw0 = turned.start
+    rng = np.random.default_rng(quarter_turns)
+    blocked = world.blocked(CFG.band_low_m, CFG.band_high_m)
+    # sample cell centres of the world, half of them occupied
+    occ = np.argwhere(blocked)
+    free = np.argwhere(~blocked)
+    pick = np.concatenate(
+        [occ[rng.integers(0, len(occ), 500)], free[rng.integers(0, len(free), 500)]]
+    )
+    pw = world.origin + (pick[:, ::-1] + 0.5) * world.resolution
+    c, s = np.cos(yaw0), np.sin(yaw0)
+    rel = pw - [x0, y0]
+    po = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], axis=1)
+    ij = np.floor((po - origin) / world.resolution).astype(int)
+    assert grid.shape == (world.shape if quarter_turns % 2 == 0 else world.shape[::-1])
+    np.testing.assert_array_equal(grid[ij[:, 1], ij[:, 0]] == 100, blocked[pick[:, 0], pick[:, 1]])

@@ -313,3 +313,98 @@ def test_challenge_rows_must_meet_the_recorded_rule(dataset: Path, tmp_path: Pat
     assert any(
         "challenge/: 1 row(s) (rows 0) do not meet the recorded rule (mode all" in p for p in found
     ), found
+
+
+def _set(rows: list[dict[str, Any]], i: int, key: str, value: Any) -> None:
+    rows[i][key] = value
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda r: _set(r, 1, "sample_id", r[0]["sample_id"]), "duplicate sample_id values"),
+        (lambda r: _set(r, 2, "split", "train"), "'split' is not 'test' in 1 row(s) (rows 2)"),
+        (lambda r: _set(r, 3, "expert_dt", None), "'traj_expert' and 'expert_dt' are not null"),
+        (
+            lambda r: _set(r, 4, "lidar_frame", [5] * len(r[4]["lidar_frame"])),
+            "'lidar_frame' outside 0..2 in 1 row(s) (rows 4)",
+        ),
+        (
+            lambda r: _set(r, 5, "expert_dt", list(reversed(r[5]["expert_dt"]))),
+            "'expert_dt' is negative or decreasing in 1 row(s) (rows 5)",
+        ),
+        (
+            lambda r: _set(r, 6, "traj_gt", [v * 1.2 for v in r[6]["traj_gt"]]),
+            "'traj_gt' is longer than 15 m of arc in 1 row(s) (rows 6)",
+        ),
+        (lambda r: _set(r, 7, "bag_id", "bag9999-z"), "bag_ids lacks ['bag9999-z']"),
+    ],
+)
+def test_row_problems_are_named(
+    dataset: Path, edit: Callable[[list[dict[str, Any]]], None], message: str
+) -> None:
+    edit_rows(dataset / "test" / "part-00000.parquet", edit)
+    found = problems(validate(dataset))
+    assert any(message in p for p in found), found
+
+
+def test_schema_problems_are_named(dataset: Path) -> None:
+    shard = dataset / "test" / "part-00000.parquet"
+    t = pq.read_table(shard)
+    md = t.schema.metadata
+    t = t.drop_columns(["clutter"]).append_column("extra", pa.array([1] * t.num_rows))
+    pq.write_table(t.replace_schema_metadata(md), shard)
+    found = problems(validate(dataset))
+    assert any("test/part-00000.parquet: column 'clutter' is missing" in p for p in found), found
+    assert any("unexpected columns ['extra']" in p for p in found), found
+    shard.write_bytes(b"not parquet at all")
+    found = problems(validate(dataset))
+    assert any("test/part-00000.parquet: not a readable Parquet file" in p for p in found), found
+
+
+def test_meta_file_problems_are_named(dataset: Path) -> None:
+    stats_file = dataset / "meta" / "stats.json"
+    stats = json.loads(stats_file.read_text())
+    stats["goal_far"]["count"] = 3
+    stats["traj_gt"]["mean"] = [0.0]
+    del stats["clutter"]
+    stats_file.write_text(json.dumps(stats))
+    info_file = dataset / "meta" / "info.json"
+    info = json.loads(info_file.read_text())
+    info["schema_version"] = "3.0"
+    info_file.write_text(json.dumps(info))
+    found = "\n".join(problems(validate(dataset)))
+    assert "meta/stats.json: goal_far.count is 3, the train shards give 24" in found
+    assert "meta/stats.json: traj_gt.mean has 1 channel(s), the data has 2" in found
+    assert "meta/stats.json: no entry for 'clutter'" in found
+    assert (
+        "schema_version 3.0 is incompatible with 1.0; rebuild with 'drift-data shard --force'"
+        in found
+    )
+    info_file.write_text("{not json")
+    assert any("meta/info.json: not valid JSON" in p for p in problems(validate(dataset)))
+
+
+def test_library_errors(tmp_path: Path) -> None:
+    from pipeline.errors import BagFormatError, MissingDataError
+    from pipeline.tools import dataset as ds
+    from pipeline.tools.stats import dataset_stats
+
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(MissingDataError, match="no shards in any of train, test, challenge"):
+        dataset_stats(tmp_path / "empty")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(BagFormatError, match="expected a JSON object"):
+        ds.read_json(tmp_path / "list.json")
+    (tmp_path / "bad.parquet").write_bytes(b"PAR1 junk")
+    with pytest.raises(BagFormatError, match=r"bad\.parquet: not a readable Parquet file"):
+        ds.check_shard(tmp_path / "bad.parquet")
+
+
+def test_filter_without_info_json(dataset: Path, tmp_path: Path) -> None:
+    (dataset / "meta" / "info.json").unlink()
+    args = ["filter-challenge", str(dataset), "--report-dir", str(tmp_path / "r")]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 3
+    assert "info.json: missing" in result.stderr
+    assert runner.invoke(app, [*args, "--no-update-info"]).exit_code == 0
