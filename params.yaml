@@ -32,7 +32,7 @@ register:
   max_odom_gap_s: 0.1       # odom samples further apart around a scan -> source "gap" (one 10 Hz period)
   base_frame: base_link
   lidar_frame: null         # null: the scans' header frame
-  max_correspondence_m: 0.6
+  max_correspondence_m: 0.4
   max_iterations: 20
   min_fitness: 0.5          # below: fall back to the odometry increment
   max_rmse_m: 0.25
@@ -44,8 +44,18 @@ register:
   normal_radius_m: 1.0
   normal_max_nn: 20
   max_source_points: 3000
+  ground_share: 0.3         # of those, at most this share from the ground (structure pins x, y, yaw)
+  ground_below_m: -0.3      # sensor-frame z below which a point counts as ground-ish
   min_range_m: 1.0          # the robot's own body
   seed: 0
+  deskew: true              # motion-compensate sweeps with odometry (uses t_offset)
+  deskew_bins: 10
+  fuse_odometry: true       # blend ICP with the odometry increment by information (degenerate scenes keep odometry)
+  icp_sigma_m: 0.05
+  prior_sigma_m: 0.005      # per-scan odometry increment uncertainty
+  prior_sigma_deg: 0.05
+  level: true               # level trajectory + map by the plane of the driven path (start tilt is unobservable)
+  level_min_extent_m: 5.0
 
 map:
   resolution_m: 0.1
@@ -65,6 +75,9 @@ map:
   free_margin_m: 0.15
   min_hits: 2               # evidence: scans that saw an obstacle in the cell ...
   occupied_ratio: 0.25      # ... and hits / (hits + beam passes)
+  align_range_m: 12.0       # per-scan plane fit of near ground residuals (removes height/tilt offsets)
+  align_tolerance_m: 0.3
+  align_min_points: 200
   pad_m: 1.0
   free_check_radius_m: 1.0
   scan_stride: 1
@@ -192,3 +205,25 @@ plan:
   seed: 0
   device: auto
   threads: 1
+  extract:
+    lidar_hz: 3.0
+    frames: 3
+    crop_radius_m: 30.0
+    voxel_m: 0.1
+    horizon_m: 15.0
+    min_path_m: 1.0
+    max_anchors: 50
+
+# `drift report`: Table I (reports/results.md/.json), its plots, and the README block.
+report:
+  runs: runs
+  out: reports
+  readme: README.md
+  dataset: dataset        # shards for the trajectory grid
+  fde_step_m: 0.05        # success-vs-FDE curve: thresholds step, 2*step, ..., fde_max_m
+  fde_max_m: 2.0
+  grid_samples: 4         # trajectory grid: rows (the same samples for every method)
+  grid_split: challenge
+  grid_seed: 0
+  grid_sampler: ddim
+  grid_steps: 10

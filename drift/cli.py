@@ -155,8 +155,18 @@ def eval_cmd(
 @handle_errors
 def plan_cmd(
     ckpt: Path = typer.Argument(..., help="Checkpoint folder written by 'drift train'."),
-    dataset: Path = typer.Option(..., "--dataset", help="Shards directory holding the samples."),
-    samples: str = typer.Option(..., "--samples", help="Comma-separated sample ids."),
+    dataset: Path | None = typer.Option(
+        None, "--dataset", help="Shards directory holding the samples."
+    ),
+    samples: str = typer.Option(
+        "", "--samples", help="Comma-separated sample ids (with --dataset)."
+    ),
+    extract: list[Path] = typer.Option(
+        [], "--extract", help="extract/<bag_id>/ folder(s): plan their anchors instead."
+    ),
+    max_anchors: int | None = typer.Option(
+        None, "--max-anchors", min=1, help="Anchors per extract folder."
+    ),
     out: Path = typer.Option(Path("plans.mcap"), "--out", help="The .mcap to write."),
     png: Path | None = typer.Option(None, "--png", help="Also draw the plans into this PNG."),
     sampler: Sampler | None = typer.Option(
@@ -167,8 +177,9 @@ def plan_cmd(
     device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
     params: Path = PARAMS_OPT,
 ) -> None:
-    """Plan the given samples; writes cloud + plan + GT per anchor into an .mcap."""
+    """Plan dataset samples or extract-folder anchors; writes cloud + plan + GT into an .mcap."""
     from drift.evaluate import EvalConfig
+    from drift.extract_samples import ExtractSampleConfig
     from drift.plan import plan
     from pipeline.config import from_section
 
@@ -181,7 +192,10 @@ def plan_cmd(
         device=device.value if device else None,
     )
     ids = [s.strip() for s in samples.split(",") if s.strip()]
-    anchors = plan(ckpt, dataset, ids, out, cfg, _metrics_cfg(params), png)
+    ecfg = from_section(
+        ExtractSampleConfig, _section("plan", params).get("extract"), max_anchors=max_anchors
+    )
+    anchors = plan(ckpt, dataset, ids, out, cfg, _metrics_cfg(params), png, extract, ecfg)
     typer.echo(json.dumps({"out": str(out), "anchors": len(anchors)}))
 
 

@@ -217,7 +217,8 @@ def _read_shard(path: Path) -> _Shard:
     )
 
 
-def _subsample(n: int, cap: int | None, sample_id: str, salt: int) -> np.ndarray | None:
+def subsample_indices(n: int, cap: int | None, sample_id: str, salt: int) -> np.ndarray | None:
+    """Sorted indices of a deterministic ``cap``-subset of ``n`` points (None: keep all)."""
     if cap is None or n <= cap:
         return None
     rng = np.random.default_rng(zlib.crc32(sample_id.encode()) + salt)
@@ -266,10 +267,10 @@ class ShardDataset(Dataset[dict[str, Any]]):
         frame = sh.frame[sh.frame_off[r] : sh.frame_off[r + 1]]
         z = xyz[:, 2]
         obst = xyz[(z >= self.cfg.obstacle_z_min) & (z <= self.cfg.obstacle_z_max)]
-        keep = _subsample(len(xyz), self.cfg.max_points, sid, 0)
+        keep = subsample_indices(len(xyz), self.cfg.max_points, sid, 0)
         if keep is not None:
             xyz, frame = xyz[keep], frame[keep]
-        keep_o = _subsample(len(obst), self.cfg.max_obstacles, sid, 1)
+        keep_o = subsample_indices(len(obst), self.cfg.max_obstacles, sid, 1)
         if keep_o is not None:
             obst = obst[keep_o]
         return {

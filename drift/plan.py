@@ -5,7 +5,8 @@ local frame):
 
 - ``/drift/cloud`` sensor_msgs/PointCloud2: the model's input cloud (x, y, z float32);
 - ``/drift/plan`` nav_msgs/Path: the planned waypoints, origin first;
-- ``/drift/gt`` nav_msgs/Path: the A* ground truth, origin first.
+- ``/drift/gt`` nav_msgs/Path: the A* ground truth (for ``--extract``: the robot's own
+  driven path), origin first.
 
 Messages are CDR-serialized with the rosbags typestore and written with ``ros2msg``
 schemas by the mcap writer, so any ROS 2 tool or Foxglove can read them.
@@ -22,6 +23,7 @@ import torch
 from drift.data import SPLITS, ShardDataset, batch_to, collate_with_ids
 from drift.errors import DataError, DataNotFoundError
 from drift.evaluate import EvalConfig, data_config_for, plot_grid
+from drift.extract_samples import ExtractSampleConfig, samples_from_extract
 from drift.models.registry import planner_from_checkpoint
 from drift.train import resolve_device
 
@@ -151,23 +153,32 @@ def write_mcap(path: Path, anchors: Sequence[dict[str, Any]]) -> None:
 
 def plan(
     ckpt: Path,
-    shards: Path,
+    shards: Path | None,
     ids: Sequence[str],
     out: Path,
     cfg: EvalConfig,
     mcfg: MetricsConfig,
     png: Path | None = None,
+    extracts: Sequence[Path] = (),
+    extract_cfg: ExtractSampleConfig | None = None,
 ) -> list[dict[str, Any]]:
-    """Plan the given samples with checkpoint ``ckpt``; write the .mcap (and a PNG)."""
-    if not ids:
-        raise DataError("no sample ids given; pass --samples ID,ID")
-    if not Path(shards).is_dir():
+    """Plan dataset samples (``shards`` + ``ids``) or the anchors of extract folders with
+    checkpoint ``ckpt``; write the .mcap (and a PNG)."""
+    if not extracts and (shards is None or not ids):
+        raise DataError("nothing to plan; pass --dataset SHARDS --samples ID,ID or --extract DIR")
+    if not extracts and shards is not None and not Path(shards).is_dir():
         raise DataNotFoundError(f"{shards}: shards directory not found; pass the dataset folder")
     device = resolve_device(cfg.device)
     if cfg.threads > 0 and device.type == "cpu":
         torch.set_num_threads(cfg.threads)
     planner, meta = planner_from_checkpoint(ckpt, device)
-    rows = [ds[i] for ds, i in find_samples(shards, ids, data_config_for(meta, mcfg))]
+    dcfg = data_config_for(meta, mcfg)
+    if extracts:
+        rows = [r for e in extracts for r in samples_from_extract(e, extract_cfg, dcfg)]
+    elif shards is not None:
+        rows = [ds[i] for ds, i in find_samples(shards, ids, dcfg)]
+    else:  # unreachable: checked above
+        rows = []
     batch, sids = collate_with_ids(rows)
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     with torch.no_grad():

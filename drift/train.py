@@ -69,6 +69,7 @@ class TrainConfig:
         loss: loss weights and the curriculum multipliers.
         data: point caps, obstacle band, validation fraction.
         model: model configuration (e.g. ``ssp``, ``gtgru``, ``diffusion`` for DRIFT).
+        models: per-model overrides merged over ``model`` (e.g. ``models.bc: {...}``).
     """
 
     preset: str = "quick"
@@ -94,6 +95,7 @@ class TrainConfig:
     loss: LossWeights = field(default_factory=LossWeights)
     data: DataConfig = field(default_factory=DataConfig)
     model: dict[str, Any] = field(default_factory=dict)
+    models: dict[str, Any] = field(default_factory=dict)
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -126,6 +128,7 @@ def train_config(
     cfg.loss = _fields(LossWeights, merged.get("loss") or {})
     cfg.data = _fields(DataConfig, merged.get("data") or {})
     cfg.model = dict(merged.get("model") or {})
+    cfg.models = dict(merged.get("models") or {})
     return cfg
 
 
@@ -248,7 +251,7 @@ def train(
         generator=gen,
         persistent_workers=cfg.num_workers > 0,
     )
-    model_cfg = dict(cfg.model)
+    model_cfg = _merge(cfg.model, cfg.models.get(model) or {})
     if model == "drift":
         model_cfg["loss"] = dataclasses.asdict(cfg.loss)
     planner = build_planner(model, ablate, model_cfg, stats).to(device)

@@ -13,6 +13,12 @@ normalized units; the ELBO reconstruction for the CVAE) and, with ``aux_losses``
 default), DRIFT's L_imit, L_smooth and L_coll enter with the weights of the same
 curriculum. A baseline then differs from DRIFT only in its architecture, which is what the
 paper's comparison is about. ``aux_losses: false`` trains the native objective alone.
+
+The output parametrization is DRIFT's too: with ``target_anchor`` (the key DRIFT reads from
+the same shared ``train.model`` block, default on) every baseline predicts its plan as a
+deviation from the straight line origin → goal. The paper has no such anchor; it is a
+choice of this implementation of DRIFT, so the baselines get it as well, and switching
+``train.model.target_anchor`` off turns it off for all eight rows at once.
 """
 
 from __future__ import annotations
@@ -76,12 +82,15 @@ class BaselineConfig:
         loss: loss weights and the constants of L_imit/L_coll (r_safe, soft-DTW gamma).
         aux_losses: add DRIFT's L_imit/L_smooth/L_coll to the native objective.
         goal_dim: size of the goal encoding.
+        target_anchor: predict the deviation from the straight line origin → goal (as
+            DRIFT does); False predicts the plan itself.
     """
 
     ssp: SSPConfig = field(default_factory=SSPConfig)
     loss: LossWeights = field(default_factory=LossWeights)
     aux_losses: bool = True
     goal_dim: int = 64
+    target_anchor: bool = True
 
 
 class BaselinePlanner(Planner):
@@ -113,6 +122,20 @@ class BaselinePlanner(Planner):
     def goal_norm(self, batch: Batch) -> torch.Tensor:
         """The local goal in normalized trajectory units: (B, 2)."""
         return self.normalizer.traj_to_norm(batch["goal"])
+
+    def anchor(self, batch: Batch) -> torch.Tensor:
+        """What the head's output is added to: (B, 16, 2), normalized.
+
+        The straight line from the origin to the goal when ``target_anchor`` is on (the
+        normalization is affine per channel, so the line stays straight and starts at the
+        normalized origin), else zeros.
+        """
+        goal = self.goal_norm(batch)
+        if not self.cfg.target_anchor:
+            return goal.new_zeros(goal.shape[0], HORIZON, 2)
+        origin = self.normalizer.traj_to_norm(torch.zeros_like(goal[:1]))
+        s = torch.arange(1, HORIZON + 1, device=goal.device, dtype=goal.dtype) / HORIZON
+        return origin.unsqueeze(1) + s.view(1, HORIZON, 1) * (goal - origin).unsqueeze(1)
 
     def goal_code(self, batch: Batch) -> torch.Tensor:
         """The goal encoding: (B, goal_dim)."""
@@ -186,7 +209,7 @@ class BCPlanner(BaselinePlanner):
         """The plan in normalized units: (B, 16, 2)."""
         enc = self.encode(batch)
         x = torch.cat([enc.c_env, self.goal_code(batch)], dim=-1)
-        out: torch.Tensor = self.head(x).view(-1, HORIZON, 2)
+        out: torch.Tensor = self.head(x).view(-1, HORIZON, 2) + self.anchor(batch)
         return out
 
     def loss(
@@ -210,4 +233,11 @@ class BCPlanner(BaselinePlanner):
         return self.normalizer.traj_to_metres(self(batch))
 
 
-__all__ = ["BCConfig", "BCPlanner", "BaselineConfig", "BaselinePlanner", "mlp", "typed_config"]
+__all__ = [
+    "BCConfig",
+    "BCPlanner",
+    "BaselineConfig",
+    "BaselinePlanner",
+    "mlp",
+    "typed_config",
+]

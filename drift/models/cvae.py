@@ -66,7 +66,7 @@ class CVAEPlanner(BaselinePlanner):
         return torch.cat([self.encode(batch).c_env, self.goal_code(batch)], dim=-1)
 
     def decode(self, z: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        """The plan (B, 16, 2) in normalized units for latent ``z`` and condition ``cond``."""
+        """The decoder's output (B, 16, 2), normalized: the plan minus :meth:`anchor`."""
         out: torch.Tensor = self.decoder(torch.cat([z, cond], dim=-1)).view(-1, HORIZON, 2)
         return out
 
@@ -76,11 +76,14 @@ class CVAEPlanner(BaselinePlanner):
         """Reconstruction MSE + β·KL (+ DRIFT's auxiliaries on the reconstruction)."""
         x0 = self.normalizer.traj_to_norm(batch["traj"])
         cond = self.condition(batch)
-        mu, logvar = self.posterior(torch.cat([x0.flatten(1), cond], dim=-1)).chunk(2, dim=-1)
+        base = self.anchor(batch)
+        # the posterior sees what the decoder must produce: the plan's deviation from base
+        post_in = torch.cat([(x0 - base).flatten(1), cond], dim=-1)
+        mu, logvar = self.posterior(post_in).chunk(2, dim=-1)
         # a bounded log-variance keeps exp() finite early in training
         logvar = logvar.clamp(-10.0, 10.0)
         z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
-        recon = self.decode(z, cond)
+        recon = self.decode(z, cond) + base
         kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(-1).mean()
         beta = (weights or {}).get("kl", self.cfg.kl_weight)
         return self.total(L.l_simple(recon, x0), recon, batch, weights, {"kl": (kl, beta)})
@@ -102,7 +105,7 @@ class CVAEPlanner(BaselinePlanner):
         z = torch.randn(
             (cond.shape[0], self.cfg.latent_dim), generator=generator, device=cond.device
         )
-        return self.normalizer.traj_to_metres(self.decode(z, cond))
+        return self.normalizer.traj_to_metres(self.decode(z, cond) + self.anchor(batch))
 
 
 __all__ = ["CVAEConfig", "CVAEPlanner"]

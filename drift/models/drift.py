@@ -57,6 +57,10 @@ class DriftConfig:
     bev: dict[str, Any] = field(default_factory=dict)
     unet: dict[str, Any] = field(default_factory=dict)
     ablate: str | None = None
+    #: the denoiser's output is added to the straight line origin → goal, so it predicts
+    #: the deviation from that line (False: the paper's plain MLP_out(h_m)); it wraps any
+    #: denoiser, so the ablations keep it and isolate only what they remove
+    target_anchor: bool = True
 
 
 def _sub(cls: type[Any], values: dict[str, Any] | None) -> Any:
@@ -74,6 +78,7 @@ def drift_config(config: dict[str, Any]) -> DriftConfig:
         bev=dict(config.get("bev") or {}),
         unet=dict(config.get("unet") or {}),
         ablate=config.get("ablate"),
+        target_anchor=bool(config.get("target_anchor", True)),
     )
 
 
@@ -146,6 +151,25 @@ class DriftPlanner(Planner):
         enc: SceneEncoding = self.encoder(inp)
         return enc
 
+    def anchor(self, c_target: torch.Tensor) -> torch.Tensor:
+        """The straight line origin → goal in normalized units: (B, 16, 2).
+
+        Normalization is affine per channel, so the line stays straight; it starts at the
+        normalized origin (not at 0).
+        """
+        origin = self.normalizer.traj_to_norm(torch.zeros_like(c_target[:1]))
+        s = torch.arange(1, HORIZON + 1, device=c_target.device, dtype=c_target.dtype) / HORIZON
+        return origin.unsqueeze(1) + s.view(1, HORIZON, 1) * (c_target - origin).unsqueeze(1)
+
+    def predict_x0(
+        self, x_t: torch.Tensor, t: torch.Tensor, enc: SceneEncoding, c_target: torch.Tensor
+    ) -> torch.Tensor:
+        """The denoiser's x0 (normalized), on the goal line when ``target_anchor`` is set."""
+        x0: torch.Tensor = self.denoiser(x_t, t, enc, c_target)
+        if self.cfg.target_anchor:
+            x0 = x0 + self.anchor(c_target)
+        return x0
+
     def loss(
         self, batch: Batch, weights: dict[str, float] | None = None
     ) -> dict[str, torch.Tensor]:
@@ -159,7 +183,7 @@ class DriftPlanner(Planner):
         b = x0.shape[0]
         t = self.diffusion.sample_t(b, x0.device)
         x_t = self.diffusion.q_sample(x0, t, torch.randn_like(x0))
-        x0_hat = self.denoiser(x_t, t, enc, c_target)
+        x0_hat = self.predict_x0(x_t, t, enc, c_target)
         pred = norm.traj_to_metres(x0_hat)
         out = {
             "simple": L.l_simple(x0_hat, x0),
@@ -185,8 +209,7 @@ class DriftPlanner(Planner):
         b = c_target.shape[0]
 
         def fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            out: torch.Tensor = self.denoiser(x, t, enc, c_target)
-            return out
+            return self.predict_x0(x, t, enc, c_target)
 
         x0 = self.diffusion.sample(
             fn,

@@ -10,6 +10,10 @@ paper says separates DTG from DRIFT, so everything else is DRIFT's: the SSP enco
 cosine DDPM schedule trained by x0-prediction, the DDPM/DDIM samplers
 (:class:`drift.diffusion.Diffusion`) and the losses.
 
+With ``target_anchor`` (shared with DRIFT, see :mod:`drift.models.bc`) the GRU's output is
+added to the straight line origin → goal, exactly as DRIFT's denoiser output is; the
+denoiser itself still sees the goal only through h_0.
+
 The GRU is ``torch.nn.GRU``: the same recurrence as unrolling a ``GRUCell`` over the
 waypoints, run as one fused call.
 """
@@ -102,7 +106,8 @@ class DTGPlanner(BaselinePlanner):
         b = x0.shape[0]
         t = self.diffusion.sample_t(b, x0.device)
         x_t = self.diffusion.q_sample(x0, t, torch.randn_like(x0))
-        x0_hat = self.denoiser(x_t, self.static_context(self.scene_goal(batch), t))
+        ctx = self.static_context(self.scene_goal(batch), t)
+        x0_hat = self.denoiser(x_t, ctx) + self.anchor(batch)
         return self.total(L.l_simple(x0_hat, x0), x0_hat, batch, weights)
 
     @torch.no_grad()
@@ -116,9 +121,10 @@ class DTGPlanner(BaselinePlanner):
     ) -> torch.Tensor:
         """Plan (B, 16, 2) in metres with DRIFT's samplers; the scene is encoded once."""
         sg = self.scene_goal(batch)
+        base = self.anchor(batch)
 
         def fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            out: torch.Tensor = self.denoiser(x, self.static_context(sg, t))
+            out: torch.Tensor = self.denoiser(x, self.static_context(sg, t)) + base
             return out
 
         x0 = self.diffusion.sample(

@@ -45,8 +45,6 @@ class GTGRUConfig:
         k_env: nodes attended per waypoint.
         t_dim: size of the diffusion-time embedding.
         use_attention: False removes d_m (the ``attention`` ablation).
-        target_anchor: add the straight line from the origin to c_target to MLP_out(h_m),
-            so the cell predicts the deviation from it (False: the paper's plain output).
     """
 
     hidden: int = 64
@@ -54,7 +52,6 @@ class GTGRUConfig:
     k_env: int = 16
     t_dim: int = 32
     use_attention: bool = True
-    target_anchor: bool = True
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
@@ -143,19 +140,21 @@ class GTGRUDenoiser(Denoiser):
             vals = gather_nodes(self.v(enc.nodes), idx)
             scale = 1.0 / math.sqrt(self.cfg.attn_dim)
             any_valid = valid.any(dim=2, keepdim=True)  # B, M, 1
+            # Everything linear in h or d is folded into per-waypoint tensors once, so the
+            # loop does one matvec for the scores and one for d: score = K·(W_q h + b_q)
+            # = (K W_q) h + K·b_q, and V_d(Σ α v) = Σ α (V_d v) (V_d has no bias).
+            k_h = (keys @ self.q.weight) * scale  # B, M, k, H
+            # finite fill: an all-masked row must not put NaN into the backward pass
+            k_b = (keys @ self.q.bias) * scale + (~valid).to(keys.dtype) * _MASKED  # B, M, k
+            v_g = self.v_d(vals) * any_valid.unsqueeze(-1).to(vals.dtype)  # B, M, k, 3H
         h = torch.tanh(self.h0(cond))
         outs = []
         for i in range(m):
             g = pre[:, i]
             if self.cfg.use_attention:
-                q = self.q(h)  # B, A
-                score = (keys[:, i] @ q.unsqueeze(-1)).squeeze(-1) * scale  # B, k
-                # finite fill: an all-masked row must not put NaN into the backward pass
-                score = score.masked_fill(~valid[:, i], _MASKED)
+                score = (k_h[:, i] @ h.unsqueeze(-1)).squeeze(-1) + k_b[:, i]  # B, k
                 alpha = torch.softmax(score, dim=-1)
-                alpha = torch.where(any_valid[:, i], alpha, torch.zeros_like(alpha))
-                d = (alpha.unsqueeze(1) @ vals[:, i]).squeeze(1)  # B, A
-                g = g + self.v_d(d)
+                g = g + (alpha.unsqueeze(1) @ v_g[:, i]).squeeze(1)  # V_d d_m, B, 3H
             zr = self.u_zr(h)
             z = torch.sigmoid(g[:, :hsz] + zr[:, :hsz])
             r = torch.sigmoid(g[:, hsz : 2 * hsz] + zr[:, hsz:])
@@ -163,16 +162,4 @@ class GTGRUDenoiser(Denoiser):
             h = (1 - z) * h + z * h_tilde
             outs.append(h)
         x0: torch.Tensor = self.out(torch.stack(outs, dim=1))
-        if self.cfg.target_anchor:
-            x0 = x0 + self.anchor(c_target, m)
         return x0
-
-    def anchor(self, c_target: torch.Tensor, m: int) -> torch.Tensor:
-        """The straight line origin → target in normalized units: (B, m, 2).
-
-        Normalization is affine per channel, so the line stays straight; it starts at the
-        normalized origin (not at 0).
-        """
-        origin = -1.0 - 2.0 * self.traj_lo / (self.traj_hi - self.traj_lo)
-        s = torch.arange(1, m + 1, device=c_target.device, dtype=c_target.dtype) / m
-        return origin + s.view(1, m, 1) * (c_target.unsqueeze(1) - origin)

@@ -68,7 +68,10 @@ class S2TNetPlanner(BaselinePlanner):
     @classmethod
     def from_config(cls, config: dict[str, Any], stats: dict[str, Any]) -> S2TNetPlanner:
         """Build from ``config()`` output (or a params dict) and the dataset stats."""
-        return cls(typed_config(S2TNetConfig, config), Normalizer.from_stats(stats))
+        return cls(
+            typed_config(S2TNetConfig, config),
+            Normalizer.from_stats(stats),
+        )
 
     def forward(self, batch: Batch) -> torch.Tensor:
         """The plan in normalized units: (B, 16, 2)."""
@@ -82,7 +85,7 @@ class S2TNetPlanner(BaselinePlanner):
         pad = torch.cat([always, ~enc.node_mask], dim=1)  # True = ignore
         tgt = torch.cat([goal, self.queries.unsqueeze(0).expand(b, -1, -1)], dim=1)
         h = self.decoder(tgt, memory, memory_key_padding_mask=pad)
-        out: torch.Tensor = self.head(h[:, 1:])
+        out: torch.Tensor = self.head(h[:, 1:]) + self.anchor(batch)
         return out
 
     def loss(

@@ -25,6 +25,9 @@ def register_cmd(
         help="Folder of <source stem>.truth.parquet files; adds ATE figures to the report.",
     ),
     no_icp: bool = typer.Option(False, "--no-icp", help="Odometry only (skip ICP refinement)."),
+    summary: Path | None = typer.Option(
+        None, "--summary", help="Where to write the summary JSON (default OUT/summary.json)."
+    ),
     force: bool = typer.Option(False, "--force", help="Recompute even if inputs are unchanged."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
 ) -> None:
@@ -57,7 +60,7 @@ def register_cmd(
         for name, a in report.get("ate", {}).items():
             line += f"; ATE xy {name} {a['xy_rmse_m']:.3f} m"
         info(line)
-    write_summary(out, reports)
+    write_summary(out, reports, summary)
 
 
 def register(app: typer.Typer) -> None:

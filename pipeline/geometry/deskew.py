@@ -43,5 +43,5 @@ class Deskewer:
         rel = se3_inverse(t_odom_lidar[0]) @ t_odom_lidar[1:]  # (bins, 4, 4)
         idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, self.bins - 1)
         rot = rel[idx, :3, :3]
-        out = np.einsum("nij,nj->ni", rot, xyz.astype(np.float64)) + rel[idx, :3, 3]
+        out: np.ndarray = np.einsum("nij,nj->ni", rot, xyz.astype(np.float64)) + rel[idx, :3, 3]
         return out.astype(np.float32)

@@ -20,6 +20,7 @@ from pipeline.cliutil import progress
 from pipeline.config import as_dict
 from pipeline.errors import MissingDataError
 from pipeline.geometry.deskew import Deskewer
+from pipeline.geometry.leveling import leveling_transform
 from pipeline.geometry.poses import (
     SOURCE_EMPTY,
     SOURCE_GAP,
@@ -76,10 +77,18 @@ class RegisterConfig:
         max_source_points: ICP uses at most this many (voxelized) scan points.
         ground_share: at most this share of them from below ``ground_below_m``.
         ground_below_m: sensor-frame z under which a point counts as ground-ish.
+        fuse_odometry: blend each ICP correction with the odometry increment by
+            information (directions the scene does not constrain keep odometry).
+        icp_sigma_m: point-to-plane residual noise assumed for that blend.
+        prior_sigma_m: per-scan translation uncertainty of the odometry increment.
+        prior_sigma_deg: per-scan rotation uncertainty of the odometry increment.
         min_range_m: drop returns closer than this (the robot's own body).
         seed: seed of the source point subsampling.
         deskew: motion-compensate each sweep with odometry (needs t_offset).
         deskew_bins: time slices per sweep for the compensation.
+        level: rotate the registered trajectory and map so that the plane fitted
+            to the driven path is level (the start tilt is unobservable otherwise).
+        level_min_extent_m: path spread (std) a direction needs to be leveled.
     """
 
     icp: bool = True
@@ -88,7 +97,7 @@ class RegisterConfig:
     max_odom_gap_s: float = 0.1
     base_frame: str = "base_link"
     lidar_frame: str | None = None
-    max_correspondence_m: float = 0.6
+    max_correspondence_m: float = 0.4
     max_iterations: int = 20
     min_fitness: float = 0.5
     max_rmse_m: float = 0.25
@@ -102,10 +111,16 @@ class RegisterConfig:
     max_source_points: int = 3000
     ground_share: float = 0.3
     ground_below_m: float = -0.3
+    fuse_odometry: bool = True
+    icp_sigma_m: float = 0.05
+    prior_sigma_m: float = 0.005
+    prior_sigma_deg: float = 0.05
     min_range_m: float = 1.0
     seed: int = 0
     deskew: bool = True
     deskew_bins: int = 10
+    level: bool = True
+    level_min_extent_m: float = 5.0
 
     def icp_config(self) -> IcpConfig:
         return IcpConfig(
@@ -124,6 +139,10 @@ class RegisterConfig:
             max_source_points=self.max_source_points,
             ground_share=self.ground_share,
             ground_below_m=self.ground_below_m,
+            fuse_odometry=self.fuse_odometry,
+            icp_sigma_m=self.icp_sigma_m,
+            prior_sigma_m=self.prior_sigma_m,
+            prior_sigma_deg=self.prior_sigma_deg,
             min_range_m=self.min_range_m,
         )
 
@@ -246,6 +265,12 @@ def register_bag(
                 vmap.add(transform_points(se3_compose(pose, t_base_lidar), xyz))
             ref_pos[i], ref_q[i] = se3_parts(pose)
             prev_odom, prev_ref = t_odom, pose
+    level_t = np.eye(4)
+    if cfg.icp and cfg.level:
+        finite = np.isfinite(ref_pos).all(axis=1)
+        level_t = leveling_transform(ref_pos[finite], cfg.level_min_extent_m)
+        lev = se3_compose(level_t, se3(ref_pos[finite], ref_q[finite]))
+        ref_pos[finite], ref_q[finite] = se3_parts(lev)
     elapsed = time.perf_counter() - started
     cpu = time.process_time() - cpu_started
 
@@ -273,6 +298,7 @@ def register_bag(
         "scans_outside_odometry": int(np.sum(~interp.inside)),
         "scans_across_odom_gaps": int(np.sum(interp.inside & gap)),
         "scans_deskewed": n_deskewed,
+        "leveling_tilt_deg": float(np.degrees(np.arccos(np.clip(level_t[2, 2], -1.0, 1.0)))),
         "icp": {
             "enabled": cfg.icp,
             "tried": n_icp_tried,
@@ -302,7 +328,7 @@ def register_bag(
         )
     with atomic_dir(out_dir) as tmp:
         write_poses(tmp / "poses.parquet", track)
-        write_pcd(str(tmp / MAP_PCD), vmap.points())
+        write_pcd(str(tmp / MAP_PCD), transform_points(level_t, vmap.points()))
         write_json(tmp / REPORT, report)
     return report, True
 
@@ -339,5 +365,5 @@ def summarize(reports: list[dict[str, Any]]) -> dict[str, Any]:
     return {"bags": bags, "n_bags": len(bags)}
 
 
-def write_summary(out_root: Path, reports: list[dict[str, Any]]) -> None:
-    write_json(Path(out_root) / SUMMARY, summarize(reports))
+def write_summary(out_root: Path, reports: list[dict[str, Any]], path: Path | None = None) -> None:
+    write_json(path or Path(out_root) / SUMMARY, summarize(reports))

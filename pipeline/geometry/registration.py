@@ -38,6 +38,10 @@ class IcpConfig:
     min_range_m: float
     ground_share: float
     ground_below_m: float
+    fuse_odometry: bool
+    icp_sigma_m: float
+    prior_sigma_m: float
+    prior_sigma_deg: float
 
 
 @dataclass(frozen=True)
@@ -109,6 +113,8 @@ class LocalMapIcp:
                 self._criteria,
             )
             pose = np.asarray(reg.transformation)
+            if cfg.fuse_odometry:
+                pose = self._fuse(src, guess, pose, np.asarray(reg.correspondence_set))
             delta = se3_compose(se3_inverse(guess), pose)
             plausible = (
                 np.linalg.norm(delta[:3, 3]) <= cfg.max_correction_m
@@ -122,6 +128,38 @@ class LocalMapIcp:
             )
         self._maybe_add_keyframe(scan_vox, result.pose)
         return result
+
+    def _fuse(
+        self, src: np.ndarray, guess: np.ndarray, pose: np.ndarray, corr: np.ndarray
+    ) -> np.ndarray:
+        """Blend the ICP correction with the odometry guess by their information.
+
+        The correction (a small world-frame motion about the sensor) is weighted by
+        the point-to-plane information of the matched points against a prior from
+        the odometry increment: well-constrained directions follow ICP, directions
+        the scene leaves free (open ground, a long wall) keep the odometry.
+        """
+        cfg = self.cfg
+        if corr.shape[0] < 6 or self._target is None:
+            return pose
+        normals = np.asarray(self._target.normals)[corr[:, 1]]
+        centre = pose[:3, 3]
+        q = transform_points(pose, src[corr[:, 0]]) - centre
+        jac = np.concatenate([np.cross(q, normals), normals], axis=1)  # d r / d (omega, t)
+        info = jac.T @ jac / cfg.icp_sigma_m**2
+        prior = np.diag(
+            [1.0 / np.radians(cfg.prior_sigma_deg) ** 2] * 3 + [1.0 / cfg.prior_sigma_m**2] * 3
+        )
+        d = se3_compose(pose, se3_inverse(guess))
+        rot_d = d[:3, :3]
+        omega = _log_so3(rot_d)
+        t_about = rot_d @ centre + d[:3, 3] - centre
+        fused = np.linalg.solve(info + prior, info @ np.concatenate([omega, t_about]))
+        rot_f = _exp_so3(fused[:3])
+        d_f = np.eye(4)
+        d_f[:3, :3] = rot_f
+        d_f[:3, 3] = centre + fused[3:] - rot_f @ centre
+        return se3_compose(d_f, guess)
 
     def _subsample(self, src: np.ndarray) -> np.ndarray:
         """Indices of at most ``max_source_points`` points, ground capped at ``ground_share``.
@@ -162,6 +200,25 @@ class LocalMapIcp:
             )
         )
         self._target = target
+
+
+def _log_so3(r: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (angles below pi)."""
+    angle = float(rotation_angle(r))
+    w: np.ndarray = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2.0
+    if angle < 1e-9:
+        return w
+    return np.asarray(w * (angle / np.sin(angle)))
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues)."""
+    angle = float(np.linalg.norm(w))
+    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if angle < 1e-12:
+        return np.asarray(np.eye(3) + k)
+    k /= angle
+    return np.asarray(np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k))
 
 
 def voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:

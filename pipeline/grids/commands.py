@@ -27,6 +27,9 @@ def map_cmd(
         "--ground-truth",
         help="Folder of <source stem>.occupancy.npz true layouts; adds precision/recall.",
     ),
+    summary: Path | None = typer.Option(
+        None, "--summary", help="Where to write the summary JSON (default OUT/summary.json)."
+    ),
     force: bool = typer.Option(False, "--force", help="Recompute even if inputs are unchanged."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
 ) -> None:
@@ -53,7 +56,7 @@ def map_cmd(
             vt = report["vs_truth"]
             line += f"; precision {vt['precision']:.3f}, recall {vt['recall']:.3f}"
         info(line)
-    write_summary(out, reports)
+    write_summary(out, reports, summary)
 
 
 def register(app: typer.Typer) -> None:

@@ -14,6 +14,7 @@ from pipeline.atomic import atomic_dir, params_hash, sha256_file, write_json
 from pipeline.cliutil import progress
 from pipeline.config import as_dict
 from pipeline.errors import InputNotFoundError, MissingDataError
+from pipeline.geometry.deskew import Deskewer
 from pipeline.geometry.poses import POSES_FILE, read_poses
 from pipeline.geometry.register import REPORT as REGISTER_REPORT
 from pipeline.geometry.register import check_usable
@@ -177,7 +178,14 @@ def build_map(
             "check the odometry of this log"
         )
     extrinsics = {k: np.asarray(v) for k, v in reg_report.get("extrinsics", {}).items()}
-    lidar_override = (reg_report.get("params") or {}).get("lidar_frame")
+    reg_params = reg_report.get("params") or {}
+    lidar_override = reg_params.get("lidar_frame")
+    # scans get the same motion compensation as in registration
+    deskewer = (
+        Deskewer(folder.odom(), int(reg_params.get("deskew_bins", 10)))
+        if reg_params.get("deskew")
+        else None
+    )
     base_poses = track.matrices()
     origin, shape = grid_extent(
         track.position[usable, :2], cfg.max_range_m + cfg.pad_m, cfg.resolution_m
@@ -187,7 +195,7 @@ def build_map(
     def scans_in_odom(label: str) -> Any:
         with progress() as bar:
             task = bar.add_task(f"map {label} {folder.bag_id}", total=len(track))
-            for scan in folder.iter_scans():
+            for scan in folder.iter_scans(with_time=deskewer is not None):
                 bar.advance(task)
                 i = scan.index
                 if i >= len(track) or not usable[i] or scan.xyz.shape[0] == 0:
@@ -199,7 +207,10 @@ def build_map(
                         "re-run 'drift-data register --force'"
                     )
                 t = se3_compose(base_poses[i], extrinsics[frame])
-                yield t[:3, 3], transform_points(t, scan.xyz)
+                xyz = scan.xyz
+                if deskewer is not None:
+                    xyz = deskewer.apply(xyz, scan.t_offset, scan.stamp_ns, extrinsics[frame])
+                yield t[:3, 3], transform_points(t, xyz)
 
     for sensor, pts in scans_in_odom("ground"):
         ev.add_ground_candidates(sensor, pts)
@@ -312,10 +323,10 @@ def _previous(out_dir: Path) -> dict[str, Any] | None:
     return data
 
 
-def write_summary(out_root: Path, reports: list[dict[str, Any]]) -> None:
+def write_summary(out_root: Path, reports: list[dict[str, Any]], path: Path | None = None) -> None:
     """``map/summary.json``: per-bag cell counts and truth figures (DVC metrics)."""
     bags = {
         r["bag_id"]: {k: r[k] for k in ("cells", "poses_with_free_space", "vs_truth") if k in r}
         for r in reports
     }
-    write_json(Path(out_root) / SUMMARY, {"bags": bags, "n_bags": len(bags)})
+    write_json(path or Path(out_root) / SUMMARY, {"bags": bags, "n_bags": len(bags)})

@@ -195,7 +195,7 @@ class OccupancyEvidence:
         rings) takes that offset out before classifying.
         """
         cfg = self.cfg
-        h = p[:, 2] - self.ground_height(p[:, :2])
+        h: np.ndarray = p[:, 2] - self.ground_height(p[:, :2])
         near = r <= cfg.align_range_m
         if near.sum() < cfg.align_min_points:
             return h

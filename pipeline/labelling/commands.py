@@ -29,8 +29,11 @@ def run_label(
     split_cfg: SplitConfig,
     *,
     force: bool = False,
+    report_path: Path | None = None,
 ) -> dict[str, Any]:
-    """Label every bag under ``extract_root``; write ``out/<bag_id>/`` and ``out/report.json``.
+    """Label every bag under ``extract_root``; write ``out/<bag_id>/`` and the report.
+
+    The report goes to ``report_path`` (default ``out/report.json``).
 
     Returns:
         The report (also written to ``out/report.json``).
@@ -41,7 +44,7 @@ def run_label(
         bag_test_set([f.bag_id for f in folders], split_cfg) if split_cfg.by == "bag" else None
     )
     previous: dict[str, Any] = {}
-    report_path = out / REPORT
+    report_path = report_path if report_path is not None else out / REPORT
     if report_path.is_file():
         try:
             previous = json.loads(report_path.read_text()).get("bags", {})
@@ -97,12 +100,15 @@ def label_cmd(
     params: Path | None = typer.Option(
         None,
         "--params",
-        help="params.yaml to read the label/split sections from [default: params.yaml].",
+        help="params.yaml to read the label/split sections from (default: params.yaml).",
     ),
     seed: int | None = typer.Option(None, "--seed", help="Override label.seed."),
     goals_per_anchor: int | None = typer.Option(None, "--goals-per-anchor"),
     lidar_hz: float | None = typer.Option(None, "--lidar-hz"),
     split_by: str | None = typer.Option(None, "--split-by", help="block or bag."),
+    report: Path | None = typer.Option(
+        None, "--report", help="Where to write the report (default: OUT/report.json)."
+    ),
 ) -> None:
     """A* labels (16 waypoints, 15 m) for anchors at lidar_hz, split spatially into train/test.
 
@@ -117,8 +123,10 @@ def label_cmd(
         lidar_hz=lidar_hz,
     )
     split_cfg = from_section(SplitConfig, section("split", params), by=split_by)
-    report = run_label(extract_root, register, map_root, out, cfg, split_cfg, force=force)
-    typer.echo(json.dumps({"out": str(out), **report["totals"]}))
+    result = run_label(
+        extract_root, register, map_root, out, cfg, split_cfg, force=force, report_path=report
+    )
+    typer.echo(json.dumps({"out": str(out), **result["totals"]}))
 
 
 def register(app: typer.Typer) -> None:

@@ -344,7 +344,8 @@ def plan_labels(
                     paths[i] = p
             reached = [i for i, p in enumerate(paths) if p is not None]
             found = [p for p in paths if p is not None]
-            dropped["unreachable"] += len(paths) - len(found)
+            if len(found) < len(paths):
+                dropped["unreachable"] += len(paths) - len(found)
             finished = finish_labels(ctx, pose[grp[reached]], found, cfg)
             for a_idx, cells, (traj, why) in zip(grp[reached], found, finished, strict=True):
                 if traj is None:

@@ -23,7 +23,7 @@ def shard_cmd(
     out: Path = typer.Option(Path("dataset"), "--out", help="The shards directory to write."),
     force: bool = typer.Option(False, "--force", help="Rebuild even if the inputs are unchanged."),
     params: Path | None = typer.Option(
-        None, "--params", help="params.yaml (sections shard, challenge) [default: params.yaml]."
+        None, "--params", help="params.yaml (sections shard, challenge) (default: params.yaml)."
     ),
     max_shard_mb: float | None = typer.Option(
         None, "--max-shard-mb", help="Override shard.max_shard_mb."

@@ -7,7 +7,6 @@ as ``drift train --model NAME [--ablate A]`` builds them.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pytest
@@ -16,6 +15,9 @@ import torch
 from drift.data import load_stats
 from drift.models.base import HORIZON
 from drift.models.registry import build_planner, planner_from_checkpoint, save_checkpoint
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 SSP_SMALL = {"hidden": 16, "layers": 2, "max_nodes": 64, "env_dim": 32, "vel_channels": 8}
 SMALL: dict[str, Any] = {
@@ -104,7 +106,9 @@ def test_checkpoint_round_trip(
     assert meta["model"] == model
     assert type(loaded) is type(planner)
     assert loaded.config() == planner.config()
-    torch.testing.assert_close(_plan(loaded, tiny_batch), _plan(planner, tiny_batch), rtol=0, atol=0)
+    torch.testing.assert_close(
+        _plan(loaded, tiny_batch), _plan(planner, tiny_batch), rtol=0, atol=0
+    )
     if model in STOCHASTIC:
         assert not torch.equal(_plan(loaded, tiny_batch, seed=4), _plan(loaded, tiny_batch))
 

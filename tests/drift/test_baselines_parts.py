@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 import torch
@@ -14,6 +13,9 @@ from drift.models.bc import BCConfig, typed_config
 from drift.models.bev import BEVConfig, BEVEncoder, cell_centres, rasterize
 from drift.models.registry import build_planner
 from drift.models.unet1d import UNet1DConfig, UNet1DDenoiser
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 SMALL: dict[str, Any] = {
     "ssp": {"hidden": 16, "layers": 2, "max_nodes": 64, "env_dim": 32, "vel_channels": 8},
@@ -176,3 +178,25 @@ def test_plans_do_not_depend_on_batch_padding(
     alone["points_mask"] = alone["points_mask"][:, :n]
     alone["points_frame"] = alone["points_frame"][:, :n]
     torch.testing.assert_close(planner.sample(alone), together[2:3], rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("anchor", [True, False])
+def test_target_anchor_is_the_straight_line(
+    tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor], anchor: bool
+) -> None:
+    planner = _planner(tiny_dataset, "bc", target_anchor=anchor)
+    last = planner.head[-1]
+    torch.nn.init.zeros_(last.weight)
+    torch.nn.init.zeros_(last.bias)
+    plan = planner.sample(tiny_batch)
+    goal = tiny_batch["goal"]
+    if anchor:
+        # a zero head leaves the line origin -> goal, evenly spaced
+        s = torch.arange(1, HORIZON + 1) / HORIZON
+        torch.testing.assert_close(plan, s.view(1, -1, 1) * goal.unsqueeze(1), atol=1e-5, rtol=0)
+    else:
+        # a zero head gives the normalized origin of the plan box, not the goal
+        norm = planner.normalizer
+        expected = norm.traj_to_metres(torch.zeros(1, HORIZON, 2)).expand_as(plan)
+        torch.testing.assert_close(plan, expected)
+        assert float((plan[:, -1] - goal).norm(dim=-1).min()) > 0.5

@@ -234,3 +234,13 @@ def test_ablations_build_and_plan(
     )
     p.loss(tiny_batch)["loss"].backward()
     assert p.eval().sample(tiny_batch, steps=2).shape == (8, 16, 2)
+
+
+def test_target_anchor_is_the_goal_line(tiny_dataset: Path) -> None:
+    p = build_planner("drift", None, SMALL, load_stats(tiny_dataset))
+    goal = torch.tensor([[8.0, 2.0]])
+    line = p.normalizer.traj_to_metres(p.anchor(p.normalizer.traj_to_norm(goal)))
+    s = torch.arange(1, 17, dtype=torch.float32).unsqueeze(1) / 16
+    torch.testing.assert_close(line[0], s * goal, rtol=1e-5, atol=1e-5)
+    off = build_planner("drift", None, {**SMALL, "target_anchor": False}, load_stats(tiny_dataset))
+    assert off.config()["target_anchor"] is False

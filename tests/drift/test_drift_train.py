@@ -65,11 +65,16 @@ def test_train_config_merges_preset_and_overrides() -> None:
         "lr": 0.1,
         "loss": {"coll": 2.0},
         "presets": {"quick": {"epochs": 3, "loss": {"smooth": 0.5}}, "paper": {"epochs": 99}},
+        "model": {"ssp": {"hidden": 8, "k": 4}},
+        "models": {"bc": {"ssp": {"hidden": 4}}},
     }
     cfg = train_config(section, max_steps=7, device=None)
     assert cfg.epochs == 3 and cfg.lr == 0.1 and cfg.max_steps == 7 and cfg.device == "auto"
     assert cfg.loss.coll == 2.0 and cfg.loss.smooth == 0.5
     assert train_config(section, "paper").epochs == 99
+    assert cfg.model == {"ssp": {"hidden": 8, "k": 4}} and cfg.models["bc"] == {
+        "ssp": {"hidden": 4}
+    }
     from drift.errors import DataError
 
     with pytest.raises(DataError, match="unknown train preset"):

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -33,6 +32,9 @@ from pipeline.errors import (
     ValidationError,
 )
 
+if TYPE_CHECKING:
+    from pathlib import Path
+
 # The paper's Table I (ISR, PCR, LF, FDE, Jerk, latency), used as fabricated metrics.
 PAPER: dict[tuple[str, str | None], tuple[float, ...]] = {
     ("bc", None): (0.52, 5.55, 90.61, 1.44, 118.37, 0.05),
@@ -60,7 +62,7 @@ EXPECTED_TEST = """\
 | DRIFT w/o GNN | 87.45 | 5.40 | 99.71 | 0.058 | **22.17** | 0.300 | ddim × 10 |
 | DRIFT w/o GTGRU (U-Net) | 92.03 | 5.47 | 99.70 | 0.043 | 27.84 | 2.100 | ddim × 10 |
 | DRIFT w/o attention | 64.04 | 5.51 | **99.82** | 0.094 | 24.05 | 0.290 | ddim × 10 |
-"""
+"""  # noqa: E501
 
 
 def _write_run(
@@ -224,7 +226,7 @@ def test_collect_errors(tmp_path: Path) -> None:
         collect_runs(tmp_path / "absent")
     runs = tmp_path / "runs"
     runs.mkdir()
-    with pytest.raises(InputNotFoundError, match="no \\*/eval_test/metrics.json"):
+    with pytest.raises(InputNotFoundError, match=r"no \*/eval_test/metrics.json"):
         collect_runs(runs)
     folder = _write_run(runs, "a", "bc", None, "test", PAPER[("bc", None)])
     _write_run(runs, "b", "bc", None, "test", PAPER[("bc", None)])
@@ -240,7 +242,9 @@ def test_collect_errors(tmp_path: Path) -> None:
     with pytest.raises(MissingDataError, match="missing key\\(s\\) n, FDE"):
         collect_runs(runs)
     (folder / "metrics.json").write_text(
-        json.dumps({**json.loads((runs / "b/eval_test/metrics.json").read_text()), "split": "challenge"})
+        json.dumps(
+            {**json.loads((runs / "b/eval_test/metrics.json").read_text()), "split": "challenge"}
+        )
     )
     with pytest.raises(ValidationError, match="says split 'challenge' but lies in eval_test"):
         collect_runs(runs)
@@ -257,7 +261,9 @@ def test_per_sample_errors(tmp_path: Path) -> None:
 def test_threshold_errors() -> None:
     with pytest.raises(ValidationError, match="need 0 < fde_step_m <= fde_max_m"):
         thresholds(ReportConfig(fde_step_m=0.0))
-    np.testing.assert_allclose(thresholds(ReportConfig(fde_step_m=0.5, fde_max_m=2.0)), [0.5, 1, 1.5, 2])
+    np.testing.assert_allclose(
+        thresholds(ReportConfig(fde_step_m=0.5, fde_max_m=2.0)), [0.5, 1, 1.5, 2]
+    )
 
 
 def test_grid_indices_spread_and_capped() -> None:
@@ -270,7 +276,9 @@ def test_cli_report_and_readme(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     monkeypatch.chdir(tmp_path)
     _paper_runs(tmp_path / "runs")
     (tmp_path / "README.md").write_text(f"# X\n\n{README_START}\n{README_END}\n")
-    result = CliRunner().invoke(app, ["report", "runs", "--out", "reports", "--readme", "--no-grid"])
+    result = CliRunner().invoke(
+        app, ["report", "runs", "--out", "reports", "--readme", "--no-grid"]
+    )
     assert result.exit_code == 0, result.output
     readme = (tmp_path / "README.md").read_text()
     assert EXPECTED_TEST in readme

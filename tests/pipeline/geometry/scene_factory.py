@@ -97,6 +97,27 @@ def ray_cast(
     return (d_local[ok] * r[:, None]).astype(np.float32)
 
 
+def moving_sweep(
+    poses_at: list[np.ndarray], boxes: list[Box], period: float = 0.1, n_azimuth: int = 720
+) -> tuple[np.ndarray, np.ndarray]:
+    """A sweep taken while moving: slice k of the azimuths is seen from ``poses_at[k]``.
+
+    Returns:
+        (N, 3) float32 points, each in the sensor frame at its own firing time, and
+        (N,) float32 firing times after the sweep start.
+    """
+    k_n = len(poses_at)
+    pts, times = [], []
+    for k, pose in enumerate(poses_at):
+        p = ray_cast(pose, boxes, n_azimuth=n_azimuth)
+        az = np.arctan2(p[:, 1], p[:, 0])
+        lo = -np.pi + 2 * np.pi * k / k_n
+        sel = (az >= lo) & (az < lo + 2 * np.pi / k_n)
+        pts.append(p[sel])
+        times.append(np.full(int(sel.sum()), period * k / k_n, dtype=np.float32))
+    return np.concatenate(pts), np.concatenate(times)
+
+
 def planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
     """T_world_base for a planar pose."""
     return se3(np.array([x, y, z]), quat_from_yaw(np.array(yaw)))
@@ -153,6 +174,7 @@ def make_extract_folder(
     name: str = "0123abcd_testbag",
     frame_id: str = LIDAR_FRAME,
     source: str | None = None,
+    t_offsets: list[np.ndarray] | None = None,
 ) -> Path:
     """Write ``root/name/`` as ``drift-data extract`` would.
 
@@ -164,6 +186,7 @@ def make_extract_folder(
         name: the folder name (bag_id).
         frame_id: header frame of the scans.
         source: the manifest's source path (default ``/logs/<stem>.mcap``).
+        t_offsets: per-scan point times after the stamp (seconds), or None for none.
 
     Returns:
         The folder.
@@ -195,7 +218,9 @@ def make_extract_folder(
         "z": pa.array([p[:, 2].astype(np.float32) for _, p in scans], f32),
         "intensity": pa.nulls(len(scans), f32),
         "ring": pa.nulls(len(scans), pa.list_(pa.uint16())),
-        "t_offset": pa.nulls(len(scans), f32),
+        "t_offset": pa.array([t.astype(np.float32) for t in t_offsets], f32)
+        if t_offsets is not None
+        else pa.nulls(len(scans), f32),
     }
     table = pa.table(
         [cols[f.name] for f in ssch], schema=ssch.with_metadata(schema_metadata("scans"))

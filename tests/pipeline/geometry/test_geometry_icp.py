@@ -1,7 +1,8 @@
 from __future__ import annotations
 
 import numpy as np
-from scene_factory import lidar_extrinsic, planar_pose, ray_cast, structured_scene
+import pytest
+from scene_factory import Box, lidar_extrinsic, planar_pose, ray_cast, structured_scene
 
 from pipeline.geometry.register import RegisterConfig
 from pipeline.geometry.registration import LocalMapIcp, VoxelMap, voxel_keys
@@ -13,10 +14,11 @@ def _err(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(d[:3, 3])), float(np.degrees(rotation_angle(d[:3, :3])))
 
 
-def test_icp_recovers_known_perturbation_on_structured_scene() -> None:
+@pytest.mark.parametrize("fuse", [False, True])
+def test_icp_recovers_known_perturbation_on_structured_scene(fuse: bool) -> None:
     boxes = structured_scene()
     ext = lidar_extrinsic()
-    icp = LocalMapIcp(RegisterConfig().icp_config())
+    icp = LocalMapIcp(RegisterConfig(fuse_odometry=fuse).icp_config())
     t0 = planar_pose(-6.0, 0.0, 0.0) @ ext
     first = icp.register(icp.prepare(ray_cast(t0, boxes, n_azimuth=900)), t0)
     assert not first.accepted  # nothing to match against yet: the guess is kept
@@ -27,7 +29,8 @@ def test_icp_recovers_known_perturbation_on_structured_scene() -> None:
     res = icp.register(icp.prepare(ray_cast(t1, boxes, n_azimuth=900, noise_m=0.01)), perturbed)
     before, after = _err(t1, perturbed), _err(t1, res.pose)
     assert res.accepted and res.fitness > 0.8
-    assert after[0] < 0.05 < before[0]
+    # the odometry prior of the fusion holds back part of a correction this large
+    assert after[0] < (0.1 if fuse else 0.05) and after[0] < before[0] / 3
     assert after[1] < 0.5 < before[1]
 
 
@@ -55,3 +58,42 @@ def test_voxel_map_keeps_one_point_per_voxel_and_stays_bounded() -> None:
     assert len(vm) == pts.shape[0]
     assert 1000 <= len(vm) <= 11**3
     assert np.unique(voxel_keys(pts, 0.5)).shape[0] == pts.shape[0]
+
+
+def test_icp_source_subsample_keeps_structure_first() -> None:
+    cfg = RegisterConfig(max_source_points=1000, ground_share=0.3).icp_config()
+    icp = LocalMapIcp(cfg)
+    rng = np.random.default_rng(0)
+    ground = np.column_stack([rng.uniform(-20, 20, (9000, 2)), np.full(9000, -0.7)])
+    structure = np.column_stack([rng.uniform(-20, 20, (2000, 2)), rng.uniform(0.0, 1.0, 2000)])
+    pts = np.concatenate([ground, structure])
+    keep = icp._subsample(pts)
+    assert keep.shape[0] == 1000 and np.unique(keep).shape[0] == 1000
+    assert int((pts[keep, 2] < cfg.ground_below_m).sum()) == 300
+    # little structure: the ground fills the budget
+    few = np.concatenate([ground, structure[:100]])
+    keep = icp._subsample(few)
+    assert keep.shape[0] == 1000 and int((few[keep, 2] >= cfg.ground_below_m).sum()) == 100
+
+
+def _corridor_step(fuse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    walls = [Box((-100, 3.0, 0), (100, 3.3, 2.5)), Box((-100, -3.3, 0), (100, -3.0, 2.5))]
+    ext = lidar_extrinsic()
+    icp = LocalMapIcp(RegisterConfig(fuse_odometry=fuse).icp_config())
+    t0 = planar_pose(0.0, 0.0, 0.0) @ ext
+    icp.register(icp.prepare(ray_cast(t0, walls, n_azimuth=720)), t0)
+    t1 = planar_pose(0.5, 0.0, 0.0) @ ext
+    guess = t1.copy()
+    guess[:2, 3] += [0.2, 0.15]  # off along the corridor (unobservable) and across it
+    res = icp.register(icp.prepare(ray_cast(t1, walls, n_azimuth=720, noise_m=0.01)), guess)
+    assert res.accepted
+    return res.pose, guess, t1
+
+
+def test_fusion_keeps_odometry_where_the_scene_is_degenerate() -> None:
+    pose, guess, truth = _corridor_step(fuse=True)
+    assert abs(pose[1, 3] - truth[1, 3]) < 0.03  # across the corridor: corrected
+    assert abs(pose[0, 3] - guess[0, 3]) < 0.1  # along it: the odometry guess stands
+    plain, _, _ = _corridor_step(fuse=False)
+    # plain ICP slides along the corridor; the fused estimate stays closer to the truth
+    assert abs(pose[0, 3] - truth[0, 3]) < abs(plain[0, 3] - truth[0, 3])

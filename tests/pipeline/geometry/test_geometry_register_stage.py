@@ -169,8 +169,11 @@ def test_register_cli_skips_unchanged_and_recomputes_on_change(
         json.loads((out / folder.name / "report.json").read_text())["params"]["max_odom_gap_s"]
         == 0.05
     )
-    forced = runner.invoke(app, [*args, "--params", str(params), "--force"])
+    forced = runner.invoke(
+        app, [*args, "--params", str(params), "--force", "--summary", str(tmp_path / "m.json")]
+    )
     assert forced.exit_code == 0 and "unchanged" not in forced.stderr
+    assert folder.name in json.loads((tmp_path / "m.json").read_text())["bags"]
 
 
 def test_register_cli_missing_params_file(
