@@ -9,9 +9,11 @@ bags:
 simulate:
   seed: 7
   worlds: 2
-  duration_s: 240.0
+  duration_s: 150.0
   out: data/sim
-  formats: [bag, ros2_sqlite3, ros2_mcap, mcap]
+  # `dvc repro` only reads the standalone .mcap (see `bags:`); the other three formats
+  # (bag, ros2_sqlite3, ros2_mcap) hold the same drive and are written by the tests.
+  formats: [mcap]
   azimuth_step_deg: 0.2
   rate_hz: 10.0
   odom_hz: 50.0
@@ -84,7 +86,7 @@ map:
 
 label:
   lidar_hz: 3.0             # anchors per second (the paper's LiDAR rate)
-  goals_per_anchor: 3       # samples per anchor
+  goals_per_anchor: 4       # samples per anchor
   train_goal_max_m: 60.0    # train goals within this distance
   test_goal_min_m: 50.0     # test goals beyond this distance
   test_goal_max_m: 100.0    # ... and within this cap

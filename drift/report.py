@@ -518,7 +518,8 @@ def write_trajectory_grid(
     dataset is absent, since the tables do not need it.
 
     Raises:
-        DataNotFoundError / CheckpointError: a run folder is not a loadable checkpoint.
+        drift.errors.DataNotFoundError: a run folder holds no checkpoint.
+        drift.errors.CheckpointError: a checkpoint does not load.
     """
     dataset = Path(cfg.dataset)
     if not (dataset / cfg.grid_split).is_dir():
@@ -530,6 +531,7 @@ def write_trajectory_grid(
     import torch
 
     from drift.data import ShardDataset, collate
+    from drift.errors import DataNotFoundError
     from drift.evaluate import data_config_for
     from drift.metrics import MetricsConfig
     from drift.models.registry import planner_from_checkpoint
@@ -543,7 +545,13 @@ def write_trajectory_grid(
     columns: list[tuple[str, np.ndarray]] = []
     rows: list[dict[str, Any]] = []
     for slug, r in runs.items():
-        planner, meta = planner_from_checkpoint(r.run_dir)
+        try:
+            planner, meta = planner_from_checkpoint(r.run_dir)
+        except DataNotFoundError as err:
+            raise DataNotFoundError(
+                f"{err}; the trajectory grid plans with every run's checkpoint "
+                "(pass --no-grid for the tables and curves alone)"
+            ) from err
         ds = ShardDataset(dataset, cfg.grid_split, data_config_for(meta, mcfg))
         idx = grid_indices(len(ds), cfg.grid_samples)
         if not idx:
@@ -645,15 +653,20 @@ def register(app: typer.Typer) -> None:
     @handle_errors
     def report_cmd(
         runs: Path | None = typer.Argument(
-            None, help="Folder of runs (each with eval_test/ and eval_challenge/)."
+            None,
+            help="Folder of runs, each with eval_test/ and eval_challenge/ (default: report.runs).",
         ),
-        out: Path | None = typer.Option(None, "--out", help="Output folder [reports]."),
+        out: Path | None = typer.Option(
+            None, "--out", help="Output folder (default: report.out, reports/)."
+        ),
         readme: bool = typer.Option(
             False, "--readme", help="Also paste the tables into the README's results block."
         ),
-        readme_path: Path | None = typer.Option(None, "--readme-path", help="[README.md]"),
+        readme_path: Path | None = typer.Option(
+            None, "--readme-path", help="README to paste into (default: report.readme)."
+        ),
         dataset: Path | None = typer.Option(
-            None, "--dataset", help="Shards for the trajectory grid [dataset]."
+            None, "--dataset", help="Shards for the trajectory grid (default: report.dataset)."
         ),
         grid: bool = typer.Option(
             True, "--grid/--no-grid", help="Draw the trajectory grid (needs checkpoints)."

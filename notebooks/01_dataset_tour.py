@@ -58,10 +58,16 @@ frames = {s: pl.read_parquet(sorted((DATASET / s).glob("*.parquet")), columns=CO
 pl.DataFrame({"split": SPLITS, "rows": [frames[s].height for s in SPLITS]})
 
 # %%
+def rounded(values: list[float | None]) -> str:
+    """Per-channel values for display (a feature without data has nulls)."""
+    return str([None if x is None else round(float(x), 2) for x in values])
+
+
 pl.DataFrame(
     [
-        {"feature": k, "min": str(np.round(v["min"], 2)), "max": str(np.round(v["max"], 2))}
-        for k, v in stats.items()
+        {"feature": k, "min": rounded(v["min"]), "max": rounded(v["max"]), "count": v.get("count")}
+        # stats.json is flat {feature: {...}} or nested under "features"
+        for k, v in (stats.get("features") or stats).items()
         if isinstance(v, dict) and "min" in v
     ]
 )

@@ -105,7 +105,7 @@ POSES = TableSpec(
 
 LABELS = TableSpec(
     name="labels",
-    version="1.0",
+    version="1.1",
     rebuild="drift-data label --force",
     schema=pa.schema(
         [
@@ -122,6 +122,8 @@ LABELS = TableSpec(
             pa.field("astar_length_m", pa.float32()),
             pa.field("traj_expert", pa.list_(pa.float32(), 32)),
             pa.field("expert_dt", pa.list_(pa.float32(), 16)),
+            # jerk of the driven path over the expert segment (DESIGN §5), m/s^3
+            pa.field("expert_jerk", pa.float32()),
         ]
     ),
 )
@@ -153,9 +155,7 @@ SAMPLES = TableSpec(
     ),
 )
 
-TABLES: dict[str, TableSpec] = {
-    t.name: t for t in (SCANS, ODOM, TRUTH, POSES, LABELS, SAMPLES)
-}
+TABLES: dict[str, TableSpec] = {t.name: t for t in (SCANS, ODOM, TRUTH, POSES, LABELS, SAMPLES)}
 
 
 def spec(name: str) -> TableSpec:

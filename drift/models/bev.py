@@ -13,6 +13,7 @@ is information for a planner, and a fixed node set keeps the attention dense and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -27,6 +28,9 @@ if TYPE_CHECKING:
 
 #: Raster channels: log point count, obstacle-band log count, max height, mean height.
 BEV_CHANNELS = 4
+
+#: GroupNorm groups (fewer when the channel count is not a multiple).
+_GROUPS = 8
 
 
 @dataclass
@@ -106,10 +110,10 @@ def cell_centres(cfg: BEVConfig, level: int, device: torch.device) -> torch.Tens
 def _block(c_in: int, c_out: int) -> nn.Sequential:
     return nn.Sequential(
         nn.Conv2d(c_in, c_out, 3, padding=1),
-        nn.GroupNorm(min(8, c_out), c_out),
+        nn.GroupNorm(math.gcd(_GROUPS, c_out), c_out),
         nn.GELU(),
         nn.Conv2d(c_out, c_out, 3, padding=1),
-        nn.GroupNorm(min(8, c_out), c_out),
+        nn.GroupNorm(math.gcd(_GROUPS, c_out), c_out),
         nn.GELU(),
     )
 

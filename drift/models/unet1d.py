@@ -11,6 +11,7 @@ scene nodes: a U-Net over time has no per-waypoint query to attend with.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -26,6 +27,9 @@ if TYPE_CHECKING:
 
 #: c_env size when the denoiser is built without an encoder (SSP's default).
 DEFAULT_ENV_DIM = SSPConfig().env_dim
+
+#: GroupNorm groups (fewer when the channel count is not a multiple).
+_GROUPS = 8
 
 
 @dataclass
@@ -54,10 +58,10 @@ class FiLMBlock(nn.Module):
         super().__init__()
         pad = kernel // 2
         self.conv1 = nn.Conv1d(c_in, c_out, kernel, padding=pad)
-        self.norm1 = nn.GroupNorm(min(8, c_out), c_out)
+        self.norm1 = nn.GroupNorm(math.gcd(_GROUPS, c_out), c_out)
         self.film = nn.Linear(cond_dim, 2 * c_out)
         self.conv2 = nn.Conv1d(c_out, c_out, kernel, padding=pad)
-        self.norm2 = nn.GroupNorm(min(8, c_out), c_out)
+        self.norm2 = nn.GroupNorm(math.gcd(_GROUPS, c_out), c_out)
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
         self.act = nn.GELU()
 

@@ -127,7 +127,7 @@ class ExtractFolder:
         cols = ["stamp_ns", "frame_id", "n_points", "x", "y", "z"]
         if with_time:
             cols.append("t_offset")
-        for batch in pf.iter_batches(batch_size=batch_rows, columns=cols):
+        for batch in _batches(pf, cols, batch_rows):
             n = np.asarray(batch.column("n_points").to_numpy(), dtype=np.int64)
             offsets = np.concatenate([[0], np.cumsum(n)])
             xyz = np.stack([list_column(batch, c) for c in ("x", "y", "z")], axis=1)
@@ -181,6 +181,17 @@ class ExtractFolder:
             )
             for d in items
         ]
+
+
+def _batches(pf: pq.ParquetFile, columns: list[str], batch_rows: int) -> Iterator[Any]:
+    """Record batches, one row group at a time.
+
+    ``ParquetFile.iter_batches`` keeps memory growing with the file (measured:
+    590 MB resident after one pass over a 1800-scan file); reading row group by
+    row group stays flat (160 MB).
+    """
+    for group in range(pf.num_row_groups):
+        yield from pf.read_row_group(group, columns=columns).to_batches(max_chunksize=batch_rows)
 
 
 def extract_folders(root: Path) -> list[ExtractFolder]:

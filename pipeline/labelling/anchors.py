@@ -41,6 +41,8 @@ class Anchors:
         vel_hist: (K, C_v, 2) float32 (v_x, w_z), newest last.
         expert: (K, H, 2) float64 expert waypoints in odom (NaN where none).
         expert_dt: (K, H) float64 seconds since the anchor (NaN where none).
+        expert_jerk: (K,) float64 jerk of the driven path over the expert segment (NaN where
+            none), m/s^3, from odometry resampled at ``expert_jerk_hz`` (DESIGN §5).
         candidates: anchors considered before dropping.
         dropped: reason -> count.
     """
@@ -52,6 +54,7 @@ class Anchors:
     vel_hist: np.ndarray
     expert: np.ndarray
     expert_dt: np.ndarray
+    expert_jerk: np.ndarray
     candidates: int
     dropped: Counter[str] = field(default_factory=Counter)
 
@@ -67,6 +70,7 @@ class Anchors:
             self.vel_hist[keep],
             self.expert[keep],
             self.expert_dt[keep],
+            self.expert_jerk[keep],
             self.candidates,
             Counter(self.dropped),
         )
@@ -155,6 +159,41 @@ def expert_segments(
     dt[~has] = np.nan
     end = np.where(has, wt[:, -1], float(stamps_ns[-1]))
     return wp, dt, end.astype(np.int64)
+
+
+def driven_jerk(
+    odom_stamps_ns: np.ndarray,
+    odom_xy: np.ndarray,
+    t0_ns: np.ndarray,
+    t1_ns: np.ndarray,
+    hz: float,
+) -> np.ndarray:
+    """Mean ||Δ³p||/dt³ of the driven path over each window [t0, t1], resampled at ``hz``.
+
+    Odometry, not the registered poses: ICP's centimetre jitter alone would read as tens of
+    m/s³ after a third difference at 10 Hz, while odometry is locally smooth and its drift
+    is constant over a 15 m window. Waypoints resampled by arc length (1 m apart) cannot
+    carry this: a swerve lasting one second falls between two of them.
+
+    Returns:
+        (K,) jerk in m/s³, NaN where a window holds fewer than 4 resampled points.
+    """
+    t = np.asarray(odom_stamps_ns, dtype=np.int64)
+    out = np.full(len(t0_ns), np.nan)
+    if len(t) < 4:
+        return out
+    step = round(NS / hz)
+    grid = np.arange(t[0], t[-1] + 1, step, dtype=np.int64)
+    tf, gf = t.astype(np.float64), grid.astype(np.float64)
+    q = np.stack([np.interp(gf, tf, odom_xy[:, 0]), np.interp(gf, tf, odom_xy[:, 1])], axis=1)
+    d3 = np.linalg.norm(np.diff(q, n=3, axis=0), axis=1) * hz**3  # at grid[3:]
+    csum = np.concatenate([[0.0], np.cumsum(d3)])
+    t_d3 = grid[3:]
+    lo = np.searchsorted(t_d3, np.asarray(t0_ns, dtype=np.int64) + 3 * step, side="left")
+    hi = np.searchsorted(t_d3, np.asarray(t1_ns, dtype=np.int64), side="right")
+    ok = hi - lo >= 1
+    out[ok] = (csum[hi[ok]] - csum[lo[ok]]) / (hi[ok] - lo[ok])
+    return out
 
 
 def select_anchors(
@@ -246,6 +285,14 @@ def select_anchors(
         ],
         axis=-1,
     ).reshape(-1, cfg.vel_frames, 2)
+    jerk = driven_jerk(
+        ot,
+        np.stack([odom["x"], odom["y"]], axis=1).astype(np.float64),
+        t_a[keep],
+        t_end[keep],
+        cfg.expert_jerk_hz,
+    )
+    jerk[~np.isfinite(expert[keep]).all(axis=(1, 2))] = np.nan
     r0 = rows[keep, 0]
     pose = np.stack([poses.xyz[r0, 0], poses.xyz[r0, 1], poses.yaw[r0]], axis=1)
     return Anchors(
@@ -256,6 +303,7 @@ def select_anchors(
         vel_hist=vel.astype(np.float32),
         expert=expert[keep],
         expert_dt=expert_dt[keep],
+        expert_jerk=jerk,
         candidates=len(t_a),
         dropped=dropped,
     )

@@ -19,6 +19,7 @@ class LabelConfig:
         scan_history_s: the oldest frame may be at most this far before the anchor.
         vel_frames: velocity frames (C_v), newest last.
         vel_hz: rate of the velocity history.
+        expert_jerk_hz: rate at which the driven path is resampled for the expert's jerk.
         odom_gap_periods: an odometry gap is a spacing above this many scan periods.
         horizon: waypoints per trajectory (H).
         max_arc_m: labels and expert segments are cut at this arc length.
@@ -48,6 +49,7 @@ class LabelConfig:
     scan_history_s: float = 1.5
     vel_frames: int = 10
     vel_hz: float = 10.0
+    expert_jerk_hz: float = 10.0
     odom_gap_periods: float = 1.5
     horizon: int = 16
     max_arc_m: float = 15.0

@@ -246,6 +246,7 @@ def _table(bag_id: str, anchors: Any, labels: Any, is_test: np.ndarray, digest: 
         "astar_length_m": pa.array(labels.astar_length_m[order].astype(np.float32)),
         "traj_expert": fixed(np.nan_to_num(expert), 2 * h, has_expert),
         "expert_dt": fixed(np.nan_to_num(dt), h, has_expert),
+        "expert_jerk": pa.array(anchors.expert_jerk[a].astype(np.float32), from_pandas=True),
     }
     table = pa.table([cols[f.name].cast(f.type) for f in schema], schema=schema)
     return table.replace_schema_metadata(schema_metadata("labels", {INPUTS_KEY: digest}))

@@ -372,6 +372,8 @@ def sample_metrics(
     traj_expert_local: np.ndarray | None,
     expert_dt: np.ndarray | None,
     thresholds: ChallengeThresholds,
+    *,
+    driven_jerk: float | None = None,
 ) -> dict[str, float | bool | None]:
     """All challenge metrics of one sample and its ``challenge`` flag.
 
@@ -382,6 +384,10 @@ def sample_metrics(
         traj_expert_local: (16, 2) expert waypoints in the local frame, or None.
         expert_dt: (16,) times of the expert waypoints since the anchor, or None.
         thresholds: the challenge section.
+        driven_jerk: the expert's jerk measured on the driven path at full rate (the
+            labelling stage computes it from odometry); when given it is used as is,
+            otherwise the jerk is estimated from the 16 expert waypoints, which smooths
+            out swerves shorter than the waypoint spacing.
 
     Returns:
         ``width_m``, ``clutter``, ``expert_jerk``, ``length_ratio`` (float or None) and
@@ -397,7 +403,9 @@ def sample_metrics(
             unknown_blocks=thresholds.unknown_blocks_width,
         ),
         "clutter": clutter(occ, anchor_pose_xyyaw, radius_m=thresholds.clutter_radius_m),
-        "expert_jerk": expert_jerk(
+        "expert_jerk": driven_jerk
+        if driven_jerk is not None
+        else expert_jerk(
             traj_expert_local,
             expert_dt,
             hz=thresholds.jerk_hz,

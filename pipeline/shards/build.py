@@ -140,6 +140,9 @@ def bag_rows(
     traj_gt = _fixed(labels.column("traj_gt"), 32).reshape(n, 16, 2)
     expert = _fixed(labels.column("traj_expert"), 32).reshape(n, 16, 2)
     expert_dt = _fixed(labels.column("expert_dt"), 16)
+    driven_jerk = np.asarray(
+        labels.column("expert_jerk").to_numpy(zero_copy_only=False), dtype=np.float64
+    )
     needed = np.unique(frames)
     if (poses.row_of_scan[needed] < 0).any() or not poses.usable[poses.row_of_scan[needed]].all():
         raise MissingDataError(
@@ -187,6 +190,9 @@ def bag_rows(
                 expert[nxt] if has_expert else None,
                 expert_dt[nxt] if has_expert else None,
                 thresholds,
+                driven_jerk=float(driven_jerk[nxt])
+                if has_expert and np.isfinite(driven_jerk[nxt])
+                else None,
             )
             rows.append(
                 {

@@ -113,13 +113,12 @@ def test_checkpoint_round_trip(
         assert not torch.equal(_plan(loaded, tiny_batch, seed=4), _plan(loaded, tiny_batch))
 
 
-# (steps, lr, λ_imit) per model: enough for each to fit one batch of 8 in a few seconds.
-# DTG needs the most: its only route for the scene and goal is the GRU's initial state.
+# (steps, lr, λ_imit) per model: enough for each to fit one batch of 8 in a few seconds
 OVERFIT = {
     "bc": (80, 1e-2, 0.0),
     "cvae": (80, 1e-2, 0.0),
     "s2tnet": (80, 5e-3, 0.0),
-    "dtg": (200, 3e-3, 0.05),
+    "dtg": (80, 1e-2, 0.0),
 }
 DRIFT_OVERFIT = (80, 5e-3, 0.0)
 

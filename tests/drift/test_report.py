@@ -324,3 +324,11 @@ def test_trajectory_grid_from_checkpoints(tmp_path: Path, tiny_dataset: Path) ->
     height, width = imread(png).shape[:2]
     # 3 sample rows x 2 method columns of square panels
     assert 1.2 < height / width < 1.8
+
+
+def test_grid_needs_checkpoints(tmp_path: Path, tiny_dataset: Path) -> None:
+    from drift.errors import DataNotFoundError
+
+    _paper_runs(tmp_path / "runs", splits=("challenge",))
+    with pytest.raises(DataNotFoundError, match="pass --no-grid"):
+        write_report(_cfg(tmp_path, dataset=str(tiny_dataset)))

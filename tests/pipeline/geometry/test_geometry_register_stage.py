@@ -185,3 +185,14 @@ def test_register_cli_missing_params_file(
         app, ["register", str(folder.parent), "--params", str(tmp_path / "nope.yaml")]
     )
     assert result.exit_code == ExitCode.NOT_FOUND and "params file not found" in result.stderr
+
+
+def test_register_cli_missing_ground_truth_folder(
+    extract_factory: Callable[..., Path], tmp_path: Path
+) -> None:
+    d = _drive()
+    folder = extract_factory(d.scans[:2], _odom(d), tf_static_entries())
+    args = ["register", str(folder.parent), "--ground-truth", str(tmp_path / "nope")]
+    result = runner.invoke(app, args)
+    assert result.exit_code == ExitCode.NOT_FOUND
+    assert "no such ground-truth folder" in result.stderr

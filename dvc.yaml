@@ -1,0 +1,186 @@
+# The whole chain, bags to Table I. Every stage calls an installed CLI and reads its own
+# section of params.yaml. To run on your own logs: point `bags:` in params.yaml at them,
+# and drop the `--ground-truth` flags (they only score registration and the map when a
+# ground-truth side file exists, as the simulator writes).
+stages:
+  simulate:
+    cmd: drift-data simulate --params params.yaml
+    deps:
+      - pipeline/sim
+    params:
+      - simulate
+    outs:
+      - data/sim:
+          cache: false
+
+  extract:
+    cmd: drift-data extract --out extract --params params.yaml
+    deps:
+      - data/sim
+      - pipeline/io
+    params:
+      - bags
+      - extract
+    outs:
+      - extract:
+          cache: false
+
+  register:
+    cmd: >-
+      drift-data register extract --out register --ground-truth data/sim/truth
+      --summary reports/pipeline/register.json --params params.yaml
+    deps:
+      - extract
+      - pipeline/geometry
+    params:
+      - register
+    outs:
+      - register:
+          cache: false
+    metrics:
+      - reports/pipeline/register.json:
+          cache: false
+
+  map:
+    cmd: >-
+      drift-data map register --extract extract --out map --ground-truth data/sim/truth
+      --summary reports/pipeline/map.json --params params.yaml
+    deps:
+      - extract
+      - register
+      - pipeline/grids
+    params:
+      - map
+    outs:
+      - map
+    metrics:
+      - reports/pipeline/map.json:
+          cache: false
+
+  label:
+    cmd: >-
+      drift-data label extract --register register --map map --out labels
+      --report reports/pipeline/label.json --params params.yaml
+    deps:
+      - extract
+      - register
+      - map
+      - pipeline/labelling
+    params:
+      - label
+      - split
+    outs:
+      - labels
+    metrics:
+      - reports/pipeline/label.json:
+          cache: false
+
+  shard:
+    cmd: >-
+      drift-data shard labels --extract extract --register register --map map --out dataset
+      --params params.yaml
+    deps:
+      - labels
+      - extract
+      - register
+      - map
+      - pipeline/shards
+      - pipeline/mining/metrics.py
+    params:
+      - shard
+      - challenge
+    outs:
+      - dataset/train:
+          cache: false
+      - dataset/test:
+          cache: false
+      - dataset/meta:
+          cache: false
+
+  filter-challenge:
+    cmd: >-
+      drift-data filter-challenge dataset --no-update-info --report-dir reports/challenge
+      --params params.yaml
+    deps:
+      - dataset/test
+      - dataset/meta
+      - pipeline/mining
+    params:
+      - challenge
+    outs:
+      - dataset/challenge:
+          cache: false
+    metrics:
+      - reports/challenge/challenge.json:
+          cache: false
+    plots:
+      - reports/challenge/hist_width_m.png:
+          cache: false
+      - reports/challenge/hist_clutter.png:
+          cache: false
+      - reports/challenge/hist_expert_jerk.png:
+          cache: false
+      - reports/challenge/hist_length_ratio.png:
+          cache: false
+
+  train:
+    foreach:
+      drift: --model drift
+      bc: --model bc
+      cvae: --model cvae
+      s2tnet: --model s2tnet
+      dtg: --model dtg
+      drift_no_gnn: --model drift --ablate gnn
+      drift_no_gtgru: --model drift --ablate gtgru
+      drift_no_attention: --model drift --ablate attention
+    do:
+      cmd: drift train dataset --out runs/${key} ${item} --params params.yaml
+      deps:
+        - dataset/train
+        - dataset/meta
+        - drift/data.py
+        - drift/diffusion.py
+        - drift/losses.py
+        - drift/train.py
+        - drift/models
+      params:
+        - train
+        - metrics
+      outs:
+        - runs/${key}/model.pt
+        - runs/${key}/config.json
+        - runs/${key}/stats.json
+        - runs/${key}/last.pt:
+            persist: true
+            cache: false
+      metrics:
+        - runs/${key}/dvclive/metrics.json:
+            cache: false
+      plots:
+        - runs/${key}/dvclive/plots/metrics:
+            x: step
+            cache: false
+
+  eval:
+    matrix:
+      run: [drift, bc, cvae, s2tnet, dtg, drift_no_gnn, drift_no_gtgru, drift_no_attention]
+      split: [test, challenge]
+    cmd: >-
+      drift eval runs/${item.run} dataset --split ${item.split}
+      --out runs/${item.run}/eval_${item.split}/metrics.json --params params.yaml
+    deps:
+      - runs/${item.run}/model.pt
+      - runs/${item.run}/config.json
+      - runs/${item.run}/stats.json
+      - dataset/${item.split}
+      - drift/evaluate.py
+      - drift/metrics.py
+    params:
+      - eval
+      - metrics
+    outs:
+      - runs/${item.run}/eval_${item.split}/per_sample.parquet
+      - runs/${item.run}/eval_${item.split}/trajectories.png
+    metrics:
+      - runs/${item.run}/eval_${item.split}/metrics.json:
+          cache: false
