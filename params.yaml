@@ -86,7 +86,7 @@ map:
 
 label:
   lidar_hz: 3.0             # anchors per second (the paper's LiDAR rate)
-  goals_per_anchor: 4       # samples per anchor
+  goals_per_anchor: 5       # samples per anchor
   train_goal_max_m: 60.0    # train goals within this distance
   test_goal_min_m: 50.0     # test goals beyond this distance
   test_goal_max_m: 100.0    # ... and within this cap
@@ -99,7 +99,7 @@ label:
 split:
   by: block                 # block (spatial, the paper) or bag
   block_m: 50.0             # block side
-  test_fraction: 0.25       # share of blocks (or bags) held out
+  test_fraction: 0.2        # share of blocks (or bags) held out
   test_bags: []             # with by: bag, bag ids or stems to hold out
   ensure_both: true         # a bag that visits >= 2 blocks feeds both splits
   seed: 0
