@@ -184,3 +184,90 @@ stages:
     metrics:
       - runs/${item.run}/eval_${item.split}/metrics.json:
           cache: false
+
+  report:
+    cmd: drift report runs --out reports --dataset dataset --params params.yaml
+    deps:
+      - drift/report.py
+      - dataset/challenge
+      - runs/drift/model.pt
+      - runs/drift/config.json
+      - runs/drift/eval_test/metrics.json
+      - runs/drift/eval_test/per_sample.parquet
+      - runs/drift/eval_challenge/metrics.json
+      - runs/drift/eval_challenge/per_sample.parquet
+      - runs/bc/model.pt
+      - runs/bc/config.json
+      - runs/bc/eval_test/metrics.json
+      - runs/bc/eval_test/per_sample.parquet
+      - runs/bc/eval_challenge/metrics.json
+      - runs/bc/eval_challenge/per_sample.parquet
+      - runs/cvae/model.pt
+      - runs/cvae/config.json
+      - runs/cvae/eval_test/metrics.json
+      - runs/cvae/eval_test/per_sample.parquet
+      - runs/cvae/eval_challenge/metrics.json
+      - runs/cvae/eval_challenge/per_sample.parquet
+      - runs/s2tnet/model.pt
+      - runs/s2tnet/config.json
+      - runs/s2tnet/eval_test/metrics.json
+      - runs/s2tnet/eval_test/per_sample.parquet
+      - runs/s2tnet/eval_challenge/metrics.json
+      - runs/s2tnet/eval_challenge/per_sample.parquet
+      - runs/dtg/model.pt
+      - runs/dtg/config.json
+      - runs/dtg/eval_test/metrics.json
+      - runs/dtg/eval_test/per_sample.parquet
+      - runs/dtg/eval_challenge/metrics.json
+      - runs/dtg/eval_challenge/per_sample.parquet
+      - runs/drift_no_gnn/model.pt
+      - runs/drift_no_gnn/config.json
+      - runs/drift_no_gnn/eval_test/metrics.json
+      - runs/drift_no_gnn/eval_test/per_sample.parquet
+      - runs/drift_no_gnn/eval_challenge/metrics.json
+      - runs/drift_no_gnn/eval_challenge/per_sample.parquet
+      - runs/drift_no_gtgru/model.pt
+      - runs/drift_no_gtgru/config.json
+      - runs/drift_no_gtgru/eval_test/metrics.json
+      - runs/drift_no_gtgru/eval_test/per_sample.parquet
+      - runs/drift_no_gtgru/eval_challenge/metrics.json
+      - runs/drift_no_gtgru/eval_challenge/per_sample.parquet
+      - runs/drift_no_attention/model.pt
+      - runs/drift_no_attention/config.json
+      - runs/drift_no_attention/eval_test/metrics.json
+      - runs/drift_no_attention/eval_test/per_sample.parquet
+      - runs/drift_no_attention/eval_challenge/metrics.json
+      - runs/drift_no_attention/eval_challenge/per_sample.parquet
+    params:
+      - report
+    outs:
+      - reports/results.md:
+          cache: false
+      - reports/results.json:
+          cache: false
+      - reports/plots:
+          cache: false
+
+plots:
+  - Docking success vs FDE threshold (test):
+      template: linear
+      x: threshold_m
+      y:
+        reports/plots/success_vs_fde_test.csv: [bc, cvae, s2tnet, dtg, drift, drift_wo_gnn, drift_wo_gtgru, drift_wo_attention]
+      x_label: FDE threshold (m)
+      y_label: success rate (%)
+  - Docking success vs FDE threshold (challenge):
+      template: linear
+      x: threshold_m
+      y:
+        reports/plots/success_vs_fde_challenge.csv: [bc, cvae, s2tnet, dtg, drift, drift_wo_gnn, drift_wo_gtgru, drift_wo_attention]
+      x_label: FDE threshold (m)
+      y_label: success rate (%)
+  - FDE-Jerk trade-off:
+      template: scatter
+      x: FDE
+      y:
+        reports/plots/fde_jerk.json: Jerk
+  - reports/plots/success_vs_fde.png
+  - reports/plots/fde_jerk.png
+  - reports/plots/trajectories_challenge.png

@@ -1,0 +1,79 @@
+"""The whole DAG through `dvc repro` on a tiny profile: simulated bag to Table I."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _tiny(params: dict[str, Any]) -> dict[str, Any]:
+    p = json.loads(json.dumps(params))
+    p["simulate"].update(worlds=1, duration_s=14.0, formats=["mcap"], seed=3)
+    p["label"].update(goals_per_anchor=2, test_goal_min_m=6.0, train_goal_max_m=30.0)
+    p["split"].update(block_m=8.0, test_fraction=0.5)
+    # every test sample is "challenging", so the challenge split is never empty here
+    p["challenge"].update(width_m=100.0)
+    quick = p["train"]["presets"]["quick"]
+    quick.update(max_steps=2, epochs=1, stage1_epochs=1, batch_size=4, val_every=1,
+                 val_samples=4, checkpoint_every=1)  # fmt: skip
+    p["eval"].update(latency_runs=2, plot_samples=2, batch_size=8)
+    p["report"].update(grid_samples=2)
+    return p
+
+
+@pytest.mark.slow
+def test_dvc_repro_runs_the_whole_chain(tmp_path: Path) -> None:
+    work = tmp_path / "proj"
+    work.mkdir()
+    shutil.copy(ROOT / "dvc.yaml", work / "dvc.yaml")
+    # stage deps name code folders: link them so DVC can hash them
+    for code in ("pipeline", "drift", "schemas"):
+        (work / code).symlink_to(ROOT / code, target_is_directory=True)
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    (work / "params.yaml").write_text(yaml.safe_dump(_tiny(params), sort_keys=False))
+    env = dict(os.environ)
+    env.update(
+        PATH=f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}",
+        DVC_NO_ANALYTICS="1",
+        DRIFT_NO_PROGRESS="1",
+        MPLBACKEND="Agg",
+        OMP_NUM_THREADS="1",
+    )
+    dvc = [sys.executable, "-m", "dvc"]
+    subprocess.run([*dvc, "init", "--no-scm", "-q"], cwd=work, env=env, check=True)
+    subprocess.run(
+        [*dvc, "config", "core.site_cache_dir", str(tmp_path / "site")],
+        cwd=work, env=env, check=True,
+    )  # fmt: skip
+    res = subprocess.run(
+        [*dvc, "repro"], cwd=work, env=env, capture_output=True, text=True, timeout=900
+    )
+    assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
+
+    results = json.loads((work / "reports" / "results.json").read_text())
+    text = json.dumps(results)
+    for name in ("bc", "cvae", "s2tnet", "dtg", "drift"):
+        assert name in text
+    md = (work / "reports" / "results.md").read_text()
+    assert "ISR" in md and "FDE" in md and "dt" in md
+    info = json.loads((work / "dataset" / "meta" / "info.json").read_text())
+    assert info["counts"]["train"] > 0
+    assert info["counts"]["test"] > 0
+    ch = json.loads((work / "reports" / "challenge" / "challenge.json").read_text())
+    assert ch["subset_size"] > 0
+    # a second repro has nothing to do
+    again = subprocess.run(
+        [*dvc, "repro"], cwd=work, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert again.returncode == 0
+    assert "Running stage" not in again.stdout
