@@ -17,6 +17,10 @@ simulate:
   azimuth_step_deg: 0.2
   rate_hz: 10.0
   odom_hz: 50.0
+  # the teleoperator's hard left-right swerves: enough of them that the challenge
+  # subset's "expert jerk > 5 m/s^3" criterion fires on test samples
+  swerves_per_100m: 2.0
+  swerve_period_s: 1.0
 
 extract:
   lidar_topic: null      # PointCloud2 topic; null auto-detects (densest, names like velodyne/points/lidar)
@@ -98,11 +102,14 @@ label:
 
 split:
   by: block                 # block (spatial, the paper) or bag
-  block_m: 50.0             # block side
+  # 25 m, not DESIGN's 50 m: two short simulated drives cover only a few 50 m blocks, and
+  # with so few the test blocks missed every swerving stretch (see docs/DECISIONS.md)
+  block_m: 25.0
   test_fraction: 0.2        # share of blocks (or bags) held out
   test_bags: []             # with by: bag, bag ids or stems to hold out
   ensure_both: true         # a bag that visits >= 2 blocks feeds both splits
-  seed: 0
+  # seed 2, not 0: with seed 0 the held-out blocks held no cluttered patch (see docs/DECISIONS.md)
+  seed: 2
 
 shard:
   seed: 0
@@ -154,7 +161,7 @@ train:
     quick:
       epochs: 15
       stage1_epochs: 10
-      max_steps: 800
+      max_steps: 500
       batch_size: 32
       lr: 0.002
       weight_decay: 0.0001
@@ -169,6 +176,9 @@ train:
       checkpoint_every: 100
       model:
         ssp: {voxel_m: 0.2, max_nodes: 128, k: 8, hidden: 32, layers: 3, env_dim: 64, vel_channels: 16}
+        # the w/o-GNN ablation's BEV U-Net at a capacity comparable to SSP's (37k vs 145k
+        # parameters at the BEV defaults)
+        bev: {hidden: 8, env_dim: 64, vel_channels: 16}
         gtgru: {hidden: 64, attn_dim: 32, k_env: 16}
         diffusion: {steps: 100}
     paper:
