@@ -27,6 +27,7 @@ import torch
 from torch.utils.data import Dataset
 
 from drift.errors import DataError, DataNotFoundError
+from drift.metrics import MetricsConfig, obstacle_mask
 from drift.models.base import HORIZON, VEL_FRAMES
 from schemas import check_version
 
@@ -46,7 +47,8 @@ class DataConfig:
     Attributes:
         max_points: cap of LiDAR points per sample fed to the model.
         max_obstacles: cap of obstacle points per sample (losses); None keeps all (metrics).
-        obstacle_z_min: lower edge of the obstacle height band (local frame, metres).
+        obstacle_z_min: lower edge of the obstacle height band above the local ground
+            (metres; the same ground removal as the metrics, :func:`drift.metrics.obstacle_mask`).
         obstacle_z_max: upper edge of the obstacle height band.
         val_fraction: share of the train split held out for validation (by sample_id hash).
     """
@@ -265,8 +267,10 @@ class ShardDataset(Dataset[dict[str, Any]]):
         sid = sh.sample_id[r]
         xyz = sh.xyz[sh.xyz_off[r] : sh.xyz_off[r + 1]].reshape(-1, 3)
         frame = sh.frame[sh.frame_off[r] : sh.frame_off[r + 1]]
-        z = xyz[:, 2]
-        obst = xyz[(z >= self.cfg.obstacle_z_min) & (z <= self.cfg.obstacle_z_max)]
+        band = MetricsConfig(
+            obstacle_z_min=self.cfg.obstacle_z_min, obstacle_z_max=self.cfg.obstacle_z_max
+        )
+        obst = xyz[obstacle_mask(xyz, band)]
         keep = subsample_indices(len(xyz), self.cfg.max_points, sid, 0)
         if keep is not None:
             xyz, frame = xyz[keep], frame[keep]

@@ -36,8 +36,11 @@ class MetricsConfig:
         collision_radius: a path closer than this to an obstacle point collides, metres.
         success_fde_m: FDE below this (and no collision) is a success.
         densify_m: spacing of the points a path is checked at.
-        obstacle_z_min: lower edge of the obstacle height band (local frame).
-        obstacle_z_max: upper edge of the obstacle height band.
+        obstacle_z_min: lower edge of the obstacle height band, above the local ground.
+        obstacle_z_max: upper edge of the obstacle height band, above the local ground.
+        ground_cell_m: cell of the per-sample ground estimate (lowest point per cell).
+        ground_window_cells: the ground under a cell is the lowest point within this many
+            cells (odd), so that objects wider than a cell still have ground beneath them.
     """
 
     dt: float = 0.1
@@ -46,6 +49,8 @@ class MetricsConfig:
     densify_m: float = 0.05
     obstacle_z_min: float = 0.2
     obstacle_z_max: float = 1.5
+    ground_cell_m: float = 1.0
+    ground_window_cells: int = 3
 
 
 def with_origin(traj: np.ndarray) -> np.ndarray:
@@ -108,11 +113,40 @@ def collisions(
     return out
 
 
+def height_above_ground(
+    xyz: np.ndarray, cell_m: float = MetricsConfig.ground_cell_m, window_cells: int = 3
+) -> np.ndarray:
+    """(N,) height of each point above a local ground estimate of its own cloud.
+
+    The ground of a cell is the lowest point within ``window_cells`` cells around it. A
+    band relative to ``base_link`` instead would count rising terrain ahead as obstacles
+    (and dipping terrain hides low ones), which is how the map's ground removal differs;
+    the ground truth scored against such points collided in ~20 % of samples.
+    """
+    from scipy.ndimage import minimum_filter
+
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    if len(xyz) == 0:
+        return np.zeros(0)
+    ij = np.floor(xyz[:, :2] / cell_m).astype(np.int64)
+    ij -= ij.min(axis=0)
+    shape = tuple(int(v) for v in ij.max(axis=0) + 1)
+    lowest = np.full(shape, np.inf)
+    np.minimum.at(lowest, (ij[:, 0], ij[:, 1]), xyz[:, 2])
+    ground = minimum_filter(lowest, size=window_cells, mode="constant", cval=np.inf)
+    return np.asarray(xyz[:, 2] - ground[ij[:, 0], ij[:, 1]])
+
+
+def obstacle_mask(xyz: np.ndarray, cfg: MetricsConfig) -> np.ndarray:
+    """(N,) bool: points of one (N, 3) cloud inside the obstacle band above the ground."""
+    h = height_above_ground(xyz, cfg.ground_cell_m, cfg.ground_window_cells)
+    return np.asarray((h >= cfg.obstacle_z_min) & (h <= cfg.obstacle_z_max))
+
+
 def obstacle_band(xyz: np.ndarray, cfg: MetricsConfig) -> np.ndarray:
-    """The points of one (N, 3) cloud with z inside the obstacle band."""
+    """The points of one (N, 3) cloud inside the obstacle band (ground removed)."""
     xyz = np.asarray(xyz).reshape(-1, 3)
-    z = xyz[:, 2]
-    return xyz[(z >= cfg.obstacle_z_min) & (z <= cfg.obstacle_z_max)]
+    return np.asarray(xyz[obstacle_mask(xyz, cfg)])
 
 
 def per_sample(

@@ -46,7 +46,9 @@ def test_batch_contract(tiny_batch: dict[str, torch.Tensor]) -> None:
     k = b["obstacles"].shape[1]
     assert b["obstacles_mask"].shape == (8, k)
     z = b["obstacles"][..., 2][b["obstacles_mask"]]
-    assert bool(((z >= 0.2) & (z <= 1.5)).all())
+    # the band (0.2-1.5 m) is above the local ground, which in these scenes lies at z = 0
+    # within the ground points' noise (sigma 2 cm)
+    assert bool(((z >= 0.2 - 0.1) & (z <= 1.5 + 0.1)).all())
     # padding is masked out and zero
     assert float(b["points"][~b["points_mask"]].abs().sum()) == 0.0
 

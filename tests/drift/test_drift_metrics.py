@@ -78,3 +78,16 @@ def test_latency_is_the_median() -> None:
         time.sleep(next(calls))
 
     assert 0.001 <= M.latency(plan, runs=3, warmup=3) < 0.015
+
+
+def test_obstacle_band_removes_sloped_ground_keeps_posts() -> None:
+    from drift.metrics import MetricsConfig, obstacle_band
+
+    # ground rising 0.1 m per metre ahead (0.6 m high at x = 6 m, far above a base_link band)
+    gx, gy = np.meshgrid(np.arange(-8.0, 8.0, 0.25), np.arange(-8.0, 8.0, 0.25))
+    ground = np.stack([gx.ravel(), gy.ravel(), 0.1 * gx.ravel()], axis=1)
+    # a post at (6, 0) standing 1 m tall on that slope
+    post = np.stack([np.full(5, 6.0), np.zeros(5), 0.6 + np.linspace(0.3, 1.0, 5)], axis=1)
+    obst = obstacle_band(np.vstack([ground, post]), MetricsConfig())
+    assert len(obst) == len(post)
+    np.testing.assert_allclose(np.sort(obst[:, 2]), np.sort(post[:, 2]))
