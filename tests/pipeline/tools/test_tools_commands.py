@@ -30,8 +30,12 @@ def edit_rows(shard: Path, edit: Callable[[list[dict[str, Any]]], None]) -> None
     pq.write_table(rows_table(rows), shard)
 
 
+# the fabricated dataset's split blocks; pinned so the tests do not follow params.yaml
+BLOCK_M = "50"
+
+
 def validate(dataset: Path) -> Any:
-    return runner.invoke(app, ["validate", str(dataset)])
+    return runner.invoke(app, ["validate", str(dataset), "--block-m", BLOCK_M])
 
 
 def problems(result: Any) -> list[str]:
@@ -279,7 +283,9 @@ def test_split_check_reads_anchor_poses_from_the_labels(dataset: Path, tmp_path:
     poses["bag0000-a-train-00000"] = [120.0, 5.0, 0.0]  # this train anchor sits in a test block
     del poses["bag0001-b-test-00003"]
     _write_labels(labels, poses)
-    result = runner.invoke(app, ["validate", str(dataset), "--labels", str(labels)])
+    result = runner.invoke(
+        app, ["validate", str(dataset), "--labels", str(labels), "--block-m", BLOCK_M]
+    )
     assert result.exit_code == 8
     joined = "\n".join(problems(result))
     assert "train anchors lie in test blocks (50 m) in 1 row(s) (rows 0) of train" in joined
