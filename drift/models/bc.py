@@ -177,6 +177,30 @@ class BaselinePlanner(Planner):
         return out
 
 
+class RegressionPlanner(BaselinePlanner):
+    """A deterministic regressor: ``forward`` gives the normalized plan, trained by MSE."""
+
+    def loss(
+        self, batch: Batch, weights: dict[str, float] | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Waypoint MSE (normalized) + DRIFT's auxiliaries (see ``drift.models.bc``)."""
+        pred = self(batch)
+        simple = L.l_simple(pred, self.normalizer.traj_to_norm(batch["traj"]))
+        return self.total(simple, pred, batch, weights)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        batch: Batch,
+        *,
+        sampler: str = "ddim",
+        steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """The plan (B, 16, 2) in metres; ``sampler``, ``steps``, ``generator`` are unused."""
+        return self.normalizer.traj_to_metres(self(batch))
+
+
 @dataclass
 class BCConfig(BaselineConfig):
     """BC's config: the shared fields plus the regressor's size.
@@ -190,7 +214,7 @@ class BCConfig(BaselineConfig):
     layers: int = 3
 
 
-class BCPlanner(BaselinePlanner):
+class BCPlanner(RegressionPlanner):
     """Deterministic regression ``MLP(c_env ⊕ goal) → 16×2`` (behaviour cloning)."""
 
     name = "bc"
@@ -212,32 +236,13 @@ class BCPlanner(BaselinePlanner):
         out: torch.Tensor = self.head(x).view(-1, HORIZON, 2) + self.anchor(batch)
         return out
 
-    def loss(
-        self, batch: Batch, weights: dict[str, float] | None = None
-    ) -> dict[str, torch.Tensor]:
-        """Waypoint MSE (normalized) + DRIFT's auxiliaries (see the module docstring)."""
-        pred = self(batch)
-        simple = L.l_simple(pred, self.normalizer.traj_to_norm(batch["traj"]))
-        return self.total(simple, pred, batch, weights)
-
-    @torch.no_grad()
-    def sample(
-        self,
-        batch: Batch,
-        *,
-        sampler: str = "ddim",
-        steps: int | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        """The plan (B, 16, 2) in metres; ``sampler``, ``steps``, ``generator`` are unused."""
-        return self.normalizer.traj_to_metres(self(batch))
-
 
 __all__ = [
     "BCConfig",
     "BCPlanner",
     "BaselineConfig",
     "BaselinePlanner",
+    "RegressionPlanner",
     "mlp",
     "typed_config",
 ]

@@ -17,10 +17,9 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import nn
 
-from drift import losses as L
 from drift.data import Normalizer
 from drift.models.base import HORIZON
-from drift.models.bc import BaselineConfig, BaselinePlanner, mlp, typed_config
+from drift.models.bc import BaselineConfig, RegressionPlanner, mlp, typed_config
 
 if TYPE_CHECKING:
     from drift.models.base import Batch
@@ -45,7 +44,7 @@ class S2TNetConfig(BaselineConfig):
     pos_scale_m: float = 15.0
 
 
-class S2TNetPlanner(BaselinePlanner):
+class S2TNetPlanner(RegressionPlanner):
     """Goal token + 16 waypoint queries → transformer decoder over scene tokens → 16×2."""
 
     name = "s2tnet"
@@ -87,26 +86,6 @@ class S2TNetPlanner(BaselinePlanner):
         h = self.decoder(tgt, memory, memory_key_padding_mask=pad)
         out: torch.Tensor = self.head(h[:, 1:]) + self.anchor(batch)
         return out
-
-    def loss(
-        self, batch: Batch, weights: dict[str, float] | None = None
-    ) -> dict[str, torch.Tensor]:
-        """Waypoint MSE (normalized) + DRIFT's auxiliaries (see ``drift.models.bc``)."""
-        pred = self(batch)
-        simple = L.l_simple(pred, self.normalizer.traj_to_norm(batch["traj"]))
-        return self.total(simple, pred, batch, weights)
-
-    @torch.no_grad()
-    def sample(
-        self,
-        batch: Batch,
-        *,
-        sampler: str = "ddim",
-        steps: int | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        """The plan (B, 16, 2) in metres; ``sampler``, ``steps``, ``generator`` are unused."""
-        return self.normalizer.traj_to_metres(self(batch))
 
 
 __all__ = ["S2TNetConfig", "S2TNetPlanner"]
