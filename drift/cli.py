@@ -70,6 +70,31 @@ def _section(name: str, params: Path) -> dict[str, Any]:
     return params_section(name, None if missing_default else params)
 
 
+def _sampler_config(
+    name: str,
+    params: Path,
+    sampler: Sampler | None,
+    steps: int | None,
+    seed: int | None,
+    device: Device | None,
+) -> Any:
+    """The ``eval``/``plan`` section with CLI overrides; ``--sampler ddpm`` alone runs all T."""
+    from drift.evaluate import EvalConfig
+    from pipeline.config import from_section
+
+    cfg = from_section(
+        EvalConfig,
+        _section(name, params),
+        sampler=sampler.value if sampler else None,
+        steps=steps,
+        seed=seed,
+        device=device.value if device else None,
+    )
+    if sampler == Sampler.ddpm and steps is None:
+        cfg.steps = None
+    return cfg
+
+
 def _metrics_cfg(params: Path) -> Any:
     from drift.metrics import MetricsConfig
     from pipeline.config import from_section
@@ -135,19 +160,9 @@ def eval_cmd(
     params: Path = PARAMS_OPT,
 ) -> None:
     """Score a checkpoint on a split; prints the metrics as JSON on stdout."""
-    from drift.evaluate import EvalConfig, evaluate
-    from pipeline.config import from_section
+    from drift.evaluate import evaluate
 
-    cfg = from_section(
-        EvalConfig,
-        _section("eval", params),
-        sampler=sampler.value if sampler else None,
-        steps=steps,
-        seed=seed,
-        device=device.value if device else None,
-    )
-    if sampler == Sampler.ddpm and steps is None:
-        cfg.steps = None
+    cfg = _sampler_config("eval", params, sampler, steps, seed, device)
     result = evaluate(ckpt, shards, split.value, out, cfg, _metrics_cfg(params))
     typer.echo(json.dumps(result, sort_keys=True))
 
@@ -178,19 +193,11 @@ def plan_cmd(
     params: Path = PARAMS_OPT,
 ) -> None:
     """Plan dataset samples or extract-folder anchors; writes cloud + plan + GT into an .mcap."""
-    from drift.evaluate import EvalConfig
     from drift.extract_samples import ExtractSampleConfig
     from drift.plan import plan
     from pipeline.config import from_section
 
-    cfg = from_section(
-        EvalConfig,
-        _section("plan", params),
-        sampler=sampler.value if sampler else None,
-        steps=steps,
-        seed=seed,
-        device=device.value if device else None,
-    )
+    cfg = _sampler_config("plan", params, sampler, steps, seed, device)
     ids = [s.strip() for s in samples.split(",") if s.strip()]
     ecfg = from_section(
         ExtractSampleConfig, _section("plan", params).get("extract"), max_anchors=max_anchors
