@@ -66,9 +66,17 @@ stages:
       - register
       - map
       - pipeline/labelling
+      - pipeline/geometry/obstacles.py
+      - pipeline/grids/occupancy.py
     params:
       - label
       - split
+      - shard.crop_radius_m
+      - shard.voxel_m
+      - metrics.collision_radius
+      - metrics.densify_m
+      - metrics.obstacle_z_min
+      - metrics.obstacle_z_max
     outs:
       - labels
     metrics:
@@ -86,9 +94,15 @@ stages:
       - map
       - pipeline/shards
       - pipeline/mining/metrics.py
+      - pipeline/labelling/clouds.py
+      - pipeline/geometry/obstacles.py
     params:
       - shard
       - challenge
+      - metrics.collision_radius
+      - metrics.densify_m
+      - metrics.obstacle_z_min
+      - metrics.obstacle_z_max
     outs:
       - dataset/train:
           cache: false

@@ -98,6 +98,7 @@ label:
   anchors_per_search: 32    # consecutive anchors sharing one goal (one search)
   max_arc_m: 15.0           # labels cut at this arc length, 16 waypoints
   pull_margin_m: 0.2        # extra clearance of string-pulled shortcuts
+  scan_obstacles: true      # plan on the map + each sample cloud's obstacles (GT PCR 0)
   seed: 0
 
 split:
@@ -116,6 +117,7 @@ shard:
   crop_radius_m: 30.0
   voxel_m: 0.1
   max_shard_mb: 96.0
+  check_labels: true        # leave out labels that still hit their own cloud (metrics test)
 
 challenge:
   width_m: 2.0

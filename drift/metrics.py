@@ -21,7 +21,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from pipeline.geometry.obstacles import ObstacleBand, path_hits
+from pipeline.geometry.obstacles import densify as densify  # the PCR path sampling
+from pipeline.geometry.obstacles import obstacle_mask as _obstacle_mask
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
@@ -86,18 +89,6 @@ def jerk(pred: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
-def densify(path: np.ndarray, step: float) -> np.ndarray:
-    """Points every ``step`` metres along the segments of one (P, 2) path, ends included."""
-    seg = np.diff(path, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
-    n = np.maximum(1, np.ceil(seg_len / step).astype(np.int64))
-    which = np.repeat(np.arange(len(seg)), n)
-    starts = np.cumsum(n) - n
-    frac = (np.arange(int(n.sum())) - starts[which]) / n[which]
-    pts = path[:-1][which] + seg[which] * frac[:, None]
-    return np.concatenate([pts, path[-1:]], axis=0)
-
-
 def collisions(
     pred: np.ndarray, obstacles: Sequence[np.ndarray], radius: float, step: float = 0.05
 ) -> np.ndarray:
@@ -105,42 +96,26 @@ def collisions(
     full = with_origin(pred)
     out = np.zeros(len(full), dtype=bool)
     for i, (path, obst) in enumerate(zip(full, obstacles, strict=True)):
-        o = np.asarray(obst, dtype=np.float64).reshape(-1, 3)[:, :2] if len(obst) else None
-        if o is None or len(o) == 0:
-            continue
-        d, _ = cKDTree(o).query(densify(path, step), k=1, distance_upper_bound=radius)
-        out[i] = bool(np.any(d < radius))
+        if len(obst):
+            out[i] = path_hits(path, np.asarray(obst).reshape(-1, 3)[:, :2], radius, step)
     return out
 
 
-def height_above_ground(
-    xyz: np.ndarray, cell_m: float = MetricsConfig.ground_cell_m, window_cells: int = 3
-) -> np.ndarray:
-    """(N,) height of each point above a local ground estimate of its own cloud.
-
-    The ground of a cell is the lowest point within ``window_cells`` cells around it. A
-    band relative to ``base_link`` instead would count rising terrain ahead as obstacles
-    (and dipping terrain hides low ones), which is how the map's ground removal differs;
-    the ground truth scored against such points collided in ~20 % of samples.
-    """
-    from scipy.ndimage import minimum_filter
-
-    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    if len(xyz) == 0:
-        return np.zeros(0)
-    ij = np.floor(xyz[:, :2] / cell_m).astype(np.int64)
-    ij -= ij.min(axis=0)
-    shape = tuple(int(v) for v in ij.max(axis=0) + 1)
-    lowest = np.full(shape, np.inf)
-    np.minimum.at(lowest, (ij[:, 0], ij[:, 1]), xyz[:, 2])
-    ground = minimum_filter(lowest, size=window_cells, mode="constant", cval=np.inf)
-    return np.asarray(xyz[:, 2] - ground[ij[:, 0], ij[:, 1]])
+def band(cfg: MetricsConfig) -> ObstacleBand:
+    """The obstacle band of ``cfg`` (shared with the label and shard stages)."""
+    return ObstacleBand(
+        cfg.obstacle_z_min, cfg.obstacle_z_max, cfg.ground_cell_m, cfg.ground_window_cells
+    )
 
 
 def obstacle_mask(xyz: np.ndarray, cfg: MetricsConfig) -> np.ndarray:
-    """(N,) bool: points of one (N, 3) cloud inside the obstacle band above the ground."""
-    h = height_above_ground(xyz, cfg.ground_cell_m, cfg.ground_window_cells)
-    return np.asarray((h >= cfg.obstacle_z_min) & (h <= cfg.obstacle_z_max))
+    """(N,) bool: points of one (N, 3) cloud inside the obstacle band above the ground.
+
+    A band relative to ``base_link`` instead would count rising terrain ahead as
+    obstacles (and dipping terrain hides low ones); the ground truth scored against such
+    points collided in ~20 % of samples.
+    """
+    return _obstacle_mask(np.asarray(xyz).reshape(-1, 3), band(cfg))
 
 
 def obstacle_band(xyz: np.ndarray, cfg: MetricsConfig) -> np.ndarray:

@@ -262,3 +262,35 @@ def inflate(
         cost = clearance_weight * np.exp(-(dist - inflation_m) / clearance_decay_m)
     cost = np.where(lethal, np.inf, cost).astype(np.float32)
     return lethal, cost
+
+
+def with_obstacles(
+    grid: np.ndarray,
+    lethal: np.ndarray,
+    cost: np.ndarray,
+    extra: np.ndarray,
+    resolution_m: float,
+    inflation_m: float,
+    clearance_weight: float,
+    clearance_decay_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An inflated grid with the cells of the bool mask ``extra`` made occupied as well.
+
+    The extra cells are inflated the same way as :func:`inflate` inflates occupied ones,
+    and combined with the existing ``lethal`` and ``cost`` (the larger cost wins), so
+    nothing that was lethal becomes passable.
+
+    Returns:
+        The new grid, lethal mask and cost.
+    """
+    grid = np.where(extra, np.uint8(OCCUPIED), grid).astype(np.uint8)
+    if not extra.any():
+        return grid, lethal.copy(), cost.copy()
+    dist = np.asarray(ndimage.distance_transform_edt(~extra)) * resolution_m
+    near = dist <= inflation_m
+    new_lethal = lethal | near
+    with np.errstate(over="ignore"):
+        extra_cost = clearance_weight * np.exp(-(dist - inflation_m) / clearance_decay_m)
+    new_cost = np.maximum(cost, extra_cost.astype(np.float32))
+    new_cost = np.where(new_lethal, np.inf, new_cost).astype(np.float32)
+    return grid, new_lethal, new_cost

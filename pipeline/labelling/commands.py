@@ -12,7 +12,9 @@ import typer
 from pipeline.atomic import params_hash, write_json
 from pipeline.cliutil import handle_errors, info, progress
 from pipeline.config import from_section, section
+from pipeline.geometry.obstacles import Clearance
 from pipeline.io.extracted import extract_folders
+from pipeline.labelling.clouds import CloudSpec
 from pipeline.labelling.config import LabelConfig, SplitConfig
 from pipeline.labelling.labeller import LABELS, BagResult, existing_hash, inputs_hash, label_bag
 from pipeline.labelling.split import TEST, TRAIN, bag_test_set
@@ -30,6 +32,7 @@ def run_label(
     *,
     force: bool = False,
     report_path: Path | None = None,
+    clouds: CloudSpec | None = None,
 ) -> dict[str, Any]:
     """Label every bag under ``extract_root``; write ``out/<bag_id>/`` and the report.
 
@@ -39,7 +42,12 @@ def run_label(
         The report (also written to ``out/report.json``).
     """
     folders = extract_folders(extract_root)
-    params = {"label": dataclasses.asdict(cfg), "split": dataclasses.asdict(split_cfg)}
+    params: dict[str, Any] = {
+        "label": dataclasses.asdict(cfg),
+        "split": dataclasses.asdict(split_cfg),
+    }
+    if clouds is not None:
+        params["clouds"] = dataclasses.asdict(clouds)
     test_bags = (
         bag_test_set([f.bag_id for f in folders], split_cfg) if split_cfg.by == "bag" else None
     )
@@ -77,6 +85,7 @@ def run_label(
                     split_cfg,
                     bag_is_test,
                     digest,
+                    clouds,
                 )
                 bags[folder.bag_id] = result.report()
             bar.advance(task)
@@ -100,7 +109,8 @@ def label_cmd(
     params: Path | None = typer.Option(
         None,
         "--params",
-        help="params.yaml to read the label/split sections from (default: params.yaml).",
+        help="params.yaml to read the label/split sections from, and shard.crop_radius_m,"
+        " shard.voxel_m and the metrics obstacle band (default: params.yaml).",
     ),
     seed: int | None = typer.Option(None, "--seed", help="Override label.seed."),
     goals_per_anchor: int | None = typer.Option(None, "--goals-per-anchor"),
@@ -123,8 +133,24 @@ def label_cmd(
         lidar_hz=lidar_hz,
     )
     split_cfg = from_section(SplitConfig, section("split", params), by=split_by)
+    clouds = None
+    if cfg.scan_obstacles:
+        shard = section("shard", params)
+        clouds = CloudSpec(
+            crop_radius_m=float(shard.get("crop_radius_m", CloudSpec.crop_radius_m)),
+            voxel_m=float(shard.get("voxel_m", CloudSpec.voxel_m)),
+            clearance=Clearance.from_metrics(section("metrics", params)),
+        )
     result = run_label(
-        extract_root, register, map_root, out, cfg, split_cfg, force=force, report_path=report
+        extract_root,
+        register,
+        map_root,
+        out,
+        cfg,
+        split_cfg,
+        force=force,
+        report_path=report,
+        clouds=clouds,
     )
     typer.echo(json.dumps({"out": str(out), **result["totals"]}))
 

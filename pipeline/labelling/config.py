@@ -41,6 +41,8 @@ class LabelConfig:
         pull_margin_m: string-pulling keeps this extra clearance from lethal cells, so
             the chords between the evenly resampled waypoints stay off them.
         seed: seeds goal sampling.
+        scan_obstacles: plan on the map plus the obstacle points of each anchor's own
+            sample cloud (the points PCR is scored against), so labels keep clear of them.
         plot_samples: labels drawn in labels.png.
     """
 
@@ -65,6 +67,7 @@ class LabelConfig:
     snap_radius_m: float = 0.5
     pull_margin_m: float = 0.2
     seed: int = 0
+    scan_obstacles: bool = True
     plot_samples: int = 8
 
     def __post_init__(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -15,10 +16,11 @@ import pyarrow.parquet as pq
 from pipeline.atomic import params_hash, sha256_file, write_table
 from pipeline.errors import MissingDataError
 from pipeline.grids.occupancy_map import OccupancyMap
-from pipeline.io.extracted import ODOM, SCANS
+from pipeline.io.extracted import ODOM, SCANS, TF_STATIC
 from pipeline.labelling.anchors import select_anchors
 from pipeline.labelling.inputs import POSES, load_poses
 from pipeline.labelling.planner import MapContext, plan_labels, to_local
+from pipeline.labelling.repair import anchor_obstacles, repair_labels
 from pipeline.labelling.split import TEST, TRAIN, BlockSplit
 from schemas import schema_metadata, spec
 
@@ -26,6 +28,7 @@ if TYPE_CHECKING:
     from pathlib import Path
 
     from pipeline.io.extracted import ExtractFolder
+    from pipeline.labelling.clouds import CloudSpec
     from pipeline.labelling.config import LabelConfig, SplitConfig
 
 LABELS = "labels.parquet"
@@ -33,7 +36,7 @@ PLOT = "labels.png"
 OCCUPANCY = "occupancy.npz"
 INPUTS_KEY = "inputs_hash"
 #: bump when labelling logic changes what it writes, so re-runs do not skip stale labels
-STAGE_VERSION = "1"
+STAGE_VERSION = "2"
 
 
 @dataclass
@@ -48,6 +51,7 @@ class BagResult:
     labels_dropped: Counter[str] = field(default_factory=Counter)
     goal_tries: Counter[str] = field(default_factory=Counter)
     searches: int = 0
+    cloud_check: Counter[str] = field(default_factory=Counter)
     seconds: float = 0.0
     skipped: bool = False
 
@@ -64,6 +68,7 @@ class BagResult:
                 k: v for k, v in sorted(self.goal_tries.items()) if k != "accepted"
             },
             "searches": self.searches,
+            "own_cloud_check": dict(sorted(self.cloud_check.items())),
             "seconds": round(self.seconds, 3),
             "labels_per_s": round(n / self.seconds, 1) if self.seconds > 0 else None,
             "skipped_unchanged": self.skipped,
@@ -78,6 +83,7 @@ def inputs_hash(
     for path in (
         folder.path / SCANS,
         folder.path / ODOM,
+        folder.path / TF_STATIC,
         register_dir / POSES,
         map_dir / OCCUPANCY,
     ):
@@ -112,6 +118,7 @@ def label_bag(
     split_cfg: SplitConfig,
     bag_is_test: bool | None,
     digest: str,
+    clouds: CloudSpec | None = None,
 ) -> BagResult:
     """Label one bag and write ``out_dir/labels.parquet`` and ``labels.png``.
 
@@ -124,6 +131,10 @@ def label_bag(
         split_cfg: the split section.
         bag_is_test: with ``split.by: bag``, whether this bag is held out (None for blocks).
         digest: the inputs hash stored in the output.
+        clouds: when given, every label is checked against the obstacle points of its
+            own sample cloud (built as the shard stage builds ``lidar_xyz``) with the
+            metric's collision test, and re-planned or dropped when it fails
+            (:mod:`pipeline.labelling.repair`).
 
     Raises:
         MissingDataError: no motion source, all scans empty, too short, no free
@@ -165,6 +176,20 @@ def label_bag(
         split = None
         is_test = np.full(len(anchors), bag_is_test)
     labels = plan_labels(ctx, anchors.pose, is_test, split, cfg, _bag_seed(cfg.seed, folder.bag_id))
+    if clouds is not None:
+        obstacles = anchor_obstacles(folder, poses, anchors.frames, clouds)
+        labels, checked = repair_labels(
+            ctx,
+            labels,
+            anchors.pose,
+            obstacles,
+            is_test,
+            split,
+            cfg,
+            clouds.clearance,
+            _clearance(map_dir),
+        )
+        result.cloud_check.update(checked)
     result.anchors = int(ok.sum())
     if (~ok).any():
         result.anchors_dropped["anchor_in_obstacle"] += int((~ok).sum())
@@ -189,6 +214,21 @@ def label_bag(
     # the table goes last: its inputs hash is what a re-run trusts
     write_table(out_dir / LABELS, table)
     return result
+
+
+def _clearance(map_dir: Path) -> tuple[float, float]:
+    """The map's clearance weight and decay (from its report.json; defaults otherwise)."""
+    from pipeline.grids.mapping import MapConfig
+
+    d = MapConfig()
+    try:
+        params = json.loads((map_dir / "report.json").read_text()).get("params") or {}
+    except (OSError, json.JSONDecodeError, AttributeError):
+        params = {}
+    return (
+        float(params.get("clearance_weight", d.clearance_weight)),
+        float(params.get("clearance_decay_m", d.clearance_decay_m)),
+    )
 
 
 def _fmt(counts: Counter[str]) -> str:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,14 +23,14 @@ import pyarrow.parquet as pq
 
 from pipeline.atomic import atomic_dir, params_hash, sha256_file
 from pipeline.errors import InputNotFoundError, MissingDataError, PipelineError
-from pipeline.geometry.transforms import se3, static_transform
+from pipeline.geometry.obstacles import Clearance, obstacle_mask, path_hits
 from pipeline.grids.occupancy_map import OccupancyMap
 from pipeline.io.extracted import SCANS, TF_STATIC, ExtractFolder
+from pipeline.labelling.clouds import iter_sample_clouds
 from pipeline.labelling.inputs import POSES, load_poses
 from pipeline.labelling.labeller import LABELS, OCCUPANCY
 from pipeline.shards.info import STAT_FEATURES, DatasetInfo, StatsAccumulator, save_stats
 from pipeline.shards.layout import INFO_PATH, STATS_PATH, STATS_SPLIT, TEST, TRAIN
-from pipeline.shards.lidar import merge_frames
 from pipeline.shards.writer import ShardWriter
 from schemas import check_version, spec
 
@@ -39,12 +40,11 @@ if TYPE_CHECKING:
     from pipeline.mining.metrics import ChallengeThresholds
     from pipeline.shards.config import ShardConfig
 
-BASE_FRAME = "base_link"
 # rows converted to Arrow at a time
 _BATCH_ROWS = 128
 _MB = 1 << 20
 #: bump when sharding logic changes what it writes, so re-runs do not skip stale shards
-STAGE_VERSION = "1"
+STAGE_VERSION = "2"
 
 
 def label_bags(labels_root: Path) -> list[str]:
@@ -115,8 +115,16 @@ def bag_rows(
     map_root: Path,
     cfg: ShardConfig,
     thresholds: ChallengeThresholds,
+    check: Clearance | None = None,
+    dropped: Counter[str] | None = None,
 ) -> Iterator[pa.Table]:
-    """Sample rows of one bag, in order, as tables of up to ``_BATCH_ROWS`` rows."""
+    """Sample rows of one bag, in order, as tables of up to ``_BATCH_ROWS`` rows.
+
+    With ``check``, a label whose path (origin prepended) collides with the obstacle
+    points of its own sample cloud, by the metric's test, is left out and counted per
+    split in ``dropped``: the ground truth must score PCR 0 (DESIGN §6).
+    """
+    dropped = dropped if dropped is not None else Counter()
     from pipeline.mining.metrics import sample_metrics
 
     labels = _read_labels(labels_root / bag / LABELS)
@@ -130,7 +138,7 @@ def bag_rows(
         )
     poses = load_poses(register_root / bag, len(n_points))
     occ = OccupancyMap.load(map_root / bag / OCCUPANCY)
-    tf = folder.tf_static()
+    split = labels.column("split").to_numpy(zero_copy_only=False)
     n = labels.num_rows
     frames = np.asarray(
         pa.compute.list_flatten(labels.column("scan_indices").combine_chunks()).to_numpy(),
@@ -149,74 +157,40 @@ def bag_rows(
             f"{register_root / bag / POSES}: a labelled scan has no usable pose; the labels "
             "are stale: re-run 'drift-data label --force'"
         )
-    # scans stream in file order; a sample is ready once its newest frame has arrived
-    ready_at = frames.max(axis=1)
-    oldest_needed = np.minimum.accumulate(frames.min(axis=1)[::-1])[::-1]
-    cache: dict[int, np.ndarray] = {}
-    extrinsic: dict[str, np.ndarray] = {}
-    cloud_of_anchor: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     rows: list[dict[str, Any]] = []
-    nxt = 0
-    needed_set = set(needed.tolist())
-    for scan in folder.iter_scans():
-        if scan.index in needed_set:
-            if scan.frame_id not in extrinsic:
-                extrinsic[scan.frame_id] = static_transform(
-                    tf, BASE_FRAME, scan.frame_id or BASE_FRAME, where
-                )
-            r = poses.row_of_scan[scan.index]
-            t_odom = se3(poses.xyz[r], poses.quat[r]) @ extrinsic[scan.frame_id]
-            cache[scan.index] = (
-                np.asarray(scan.xyz, dtype=np.float64) @ t_odom[:3, :3].T + t_odom[:3, 3]
-            )
-        while nxt < n and ready_at[nxt] <= scan.index:
-            a = int(frames[nxt, 0])
-            if a not in cloud_of_anchor:
-                cloud_of_anchor.clear()
-                r = poses.row_of_scan[a]
-                cloud_of_anchor[a] = merge_frames(
-                    [cache[int(f)] for f in frames[nxt]],
-                    poses.xyz[r],
-                    float(poses.yaw[r]),
-                    cfg.crop_radius_m,
-                    cfg.voxel_m,
-                )
-            xyz, fidx = cloud_of_anchor[a]
-            has_expert = bool(np.isfinite(expert[nxt]).all())
-            metrics = sample_metrics(
-                occ,
-                anchor_pose[nxt],
-                traj_gt[nxt],
-                expert[nxt] if has_expert else None,
-                expert_dt[nxt] if has_expert else None,
-                thresholds,
-                driven_jerk=float(driven_jerk[nxt])
-                if has_expert and np.isfinite(driven_jerk[nxt])
-                else None,
-            )
-            rows.append(
-                {
-                    "i": nxt,
-                    "lidar_xyz": xyz.reshape(-1),
-                    "lidar_frame": fidx,
-                    "has_expert": has_expert,
-                    **metrics,
-                }
-            )
-            nxt += 1
-            if len(rows) >= _BATCH_ROWS:
-                yield _rows_table(labels, rows)
-                rows = []
-            if nxt < n:
-                for k in [k for k in cache if k < oldest_needed[nxt]]:
-                    del cache[k]
-        if nxt >= n:
-            break
-    if nxt < n:
-        raise MissingDataError(
-            f"{where}: {SCANS} lacks scans the labels use (up to index {int(ready_at[-1])}); "
-            "the labels are stale: re-run 'drift-data label --force'"
+    mask_of: tuple[int, np.ndarray] | None = None
+    for i, xyz, fidx in iter_sample_clouds(folder, poses, frames, cfg.crop_radius_m, cfg.voxel_m):
+        if check is not None:
+            if mask_of is None or mask_of[0] != int(frames[i, 0]):
+                mask_of = (int(frames[i, 0]), xyz[obstacle_mask(xyz, check.band)][:, :2])
+            path = np.vstack([np.zeros((1, 2)), traj_gt[i]])
+            if path_hits(path, mask_of[1], check.collision_radius, check.densify_m):
+                dropped[str(split[i])] += 1
+                continue
+        has_expert = bool(np.isfinite(expert[i]).all())
+        metrics = sample_metrics(
+            occ,
+            anchor_pose[i],
+            traj_gt[i],
+            expert[i] if has_expert else None,
+            expert_dt[i] if has_expert else None,
+            thresholds,
+            driven_jerk=float(driven_jerk[i])
+            if has_expert and np.isfinite(driven_jerk[i])
+            else None,
         )
+        rows.append(
+            {
+                "i": i,
+                "lidar_xyz": xyz.reshape(-1),
+                "lidar_frame": fidx,
+                "has_expert": has_expert,
+                **metrics,
+            }
+        )
+        if len(rows) >= _BATCH_ROWS:
+            yield _rows_table(labels, rows)
+            rows = []
     if rows:
         yield _rows_table(labels, rows)
 
@@ -291,6 +265,7 @@ def run_shard(
     cfg: ShardConfig,
     thresholds: ChallengeThresholds,
     *,
+    check: Clearance | None = None,
     force: bool = False,
 ) -> tuple[DatasetInfo, bool]:
     """Build (or keep, when unchanged) the shards directory ``out``.
@@ -299,7 +274,9 @@ def run_shard(
         The dataset info and whether the work was skipped because nothing changed.
     """
     bags = label_bags(labels_root)
-    params = {"shard": asdict(cfg), "challenge": asdict(thresholds)}
+    params: dict[str, Any] = {"shard": asdict(cfg), "challenge": asdict(thresholds)}
+    if check is not None:
+        params["check"] = asdict(check)
     digest = inputs_hash(bags, labels_root, extract_root, register_root, map_root, params)
     info_path = Path(out) / INFO_PATH
     if not force and info_path.is_file():
@@ -313,9 +290,18 @@ def run_shard(
     with atomic_dir(Path(out)) as tmp:
         writers = {s: ShardWriter(tmp, s, max_bytes) for s in (TRAIN, TEST)}
         stats = StatsAccumulator(STAT_FEATURES)
+        dropped: Counter[str] = Counter()
         for bag in bags:
             for table in bag_rows(
-                bag, labels_root, extract_root, register_root, map_root, cfg, thresholds
+                bag,
+                labels_root,
+                extract_root,
+                register_root,
+                map_root,
+                cfg,
+                thresholds,
+                check,
+                dropped,
             ):
                 for split, writer in writers.items():
                     part = table.filter(pa.compute.equal(table.column("split"), split))
@@ -333,6 +319,7 @@ def run_shard(
             inputs_hash=digest,
             shards={s: w.files for s, w in writers.items()},
             bytes={s: w.bytes for s, w in writers.items()},
+            labels_dropped={s: int(dropped.get(s, 0)) for s in (TRAIN, TEST)},
         )
         save_stats(tmp / STATS_PATH, stats.result(), STATS_SPLIT)
         info.save(tmp / INFO_PATH)
@@ -341,4 +328,11 @@ def run_shard(
 
 def summary(info: DatasetInfo, skipped: bool) -> str:
     """One JSON line for stdout."""
-    return json.dumps({"counts": info.counts, "shards": info.shards, "skipped_unchanged": skipped})
+    return json.dumps(
+        {
+            "counts": info.counts,
+            "labels_dropped": info.labels_dropped,
+            "shards": info.shards,
+            "skipped_unchanged": skipped,
+        }
+    )

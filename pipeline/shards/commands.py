@@ -8,6 +8,7 @@ import typer
 
 from pipeline.cliutil import handle_errors, info
 from pipeline.config import from_section, section
+from pipeline.geometry.obstacles import Clearance
 from pipeline.mining.metrics import ChallengeThresholds
 from pipeline.shards.build import run_shard, summary
 from pipeline.shards.config import ShardConfig
@@ -23,7 +24,9 @@ def shard_cmd(
     out: Path = typer.Option(Path("dataset"), "--out", help="The shards directory to write."),
     force: bool = typer.Option(False, "--force", help="Rebuild even if the inputs are unchanged."),
     params: Path | None = typer.Option(
-        None, "--params", help="params.yaml (sections shard, challenge) (default: params.yaml)."
+        None,
+        "--params",
+        help="params.yaml (sections shard, challenge, metrics) (default: params.yaml).",
     ),
     max_shard_mb: float | None = typer.Option(
         None, "--max-shard-mb", help="Override shard.max_shard_mb."
@@ -35,8 +38,9 @@ def shard_cmd(
     """
     cfg = from_section(ShardConfig, section("shard", params), max_shard_mb=max_shard_mb)
     thresholds = from_section(ChallengeThresholds, section("challenge", params))
+    check = Clearance.from_metrics(section("metrics", params)) if cfg.check_labels else None
     result, skipped = run_shard(
-        labels_root, extract, register, map_root, out, cfg, thresholds, force=force
+        labels_root, extract, register, map_root, out, cfg, thresholds, check=check, force=force
     )
     if skipped:
         info(f"{out}: inputs unchanged, kept as is (use --force to rebuild)")

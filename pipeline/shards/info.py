@@ -99,6 +99,8 @@ class DatasetInfo:
         inputs_hash: hash of the params and every input file (skip key of re-runs).
         shards: split -> relative shard paths, in row order.
         bytes: split -> total bytes of its shard files.
+        labels_dropped: split -> labels left out because the path passes within the
+            metric's collision radius of an obstacle point of the sample's own cloud.
     """
 
     schema_version: str
@@ -110,6 +112,7 @@ class DatasetInfo:
     inputs_hash: str = ""
     shards: dict[str, list[str]] = field(default_factory=dict)
     bytes: dict[str, int] = field(default_factory=dict)
+    labels_dropped: dict[str, int] = field(default_factory=dict)
 
     def validate(self, where: str) -> None:
         """Raise unless the info is self-consistent and of a compatible layout version."""
@@ -151,6 +154,9 @@ class DatasetInfo:
                 inputs_hash=str(d.get("inputs_hash", "")),
                 shards={str(k): [str(p) for p in v] for k, v in dict(d.get("shards", {})).items()},
                 bytes={str(k): int(v) for k, v in dict(d.get("bytes", {})).items()},
+                labels_dropped={
+                    str(k): int(v) for k, v in dict(d.get("labels_dropped", {})).items()
+                },
             )
         except (KeyError, TypeError, ValueError) as err:
             raise BagFormatError(f"{where}: malformed ({err}); rebuild with '{REBUILD}'") from err

@@ -71,9 +71,38 @@ def test_dvc_repro_runs_the_whole_chain(tmp_path: Path) -> None:
     assert info["counts"]["test"] > 0
     ch = json.loads((work / "reports" / "challenge" / "challenge.json").read_text())
     assert ch["subset_size"] > 0
+    _labels_pass_design_sanity(work)
     # a second repro has nothing to do
     again = subprocess.run(
         [*dvc, "repro"], cwd=work, env=env, capture_output=True, text=True, timeout=300
     )
     assert again.returncode == 0
     assert "Running stage" not in again.stdout
+
+
+def _labels_pass_design_sanity(work: Path) -> None:
+    """DESIGN §6 on the data the DAG made: the ground truth scores PCR 0, ISR 100, FDE 0.
+
+    (The straight-line check needs scenes with obstacles across the way; a 14 s drive
+    may have none, so it is measured on the default data and reported, not asserted.)
+    """
+    import numpy as np
+
+    from drift.metrics import MetricsConfig, obstacle_band, sanity_ground_truth
+    from pipeline.shards.reader import ShardReader
+
+    cfg = MetricsConfig()
+    reader = ShardReader(work / "dataset")
+    for split in ("train", "test"):
+        d = reader.read(split, ["traj_gt", "goal_local", "lidar_xyz"])
+        gt = np.stack([np.asarray(t, dtype=np.float64).reshape(16, 2) for t in d["traj_gt"]])
+        goal = np.stack([np.asarray(g, dtype=np.float64) for g in d["goal_local"]])
+        obst = [obstacle_band(np.asarray(x).reshape(-1, 3), cfg) for x in d["lidar_xyz"]]
+        s = sanity_ground_truth(gt, goal, obst, cfg)
+        assert s["PCR"] == 0.0 and s["ISR"] == 100.0 and s["FDE"] == 0.0, (split, s)
+    report = json.loads((work / "reports" / "pipeline" / "label.json").read_text())
+    for bag in report["bags"].values():
+        check = bag["own_cloud_check"]
+        assert check["checked"] > 0
+        # re-planning saves almost every label the map alone got wrong
+        assert check.get("label_hits_own_cloud", 0) <= 0.05 * check["checked"]

@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.errors import BagFormatError, IncompatibleError, InputNotFoundError, MissingDataError
+from pipeline.labelling.clouds import merge_frames, voxel_centroids
 from pipeline.labelling.commands import run_label
 from pipeline.labelling.config import LabelConfig, SplitConfig
 from pipeline.mining.metrics import ChallengeThresholds
@@ -20,7 +21,6 @@ from pipeline.shards.build import run_shard
 from pipeline.shards.config import ShardConfig
 from pipeline.shards.info import DatasetInfo, load_stats
 from pipeline.shards.layout import CODEBASE_VERSION, INFO_PATH, STATS_PATH
-from pipeline.shards.lidar import merge_frames, voxel_centroids
 from pipeline.shards.reader import ShardReader
 from schemas import SchemaVersionError, check_version
 
