@@ -197,7 +197,7 @@ train:
       val_samples: 512
       val_steps: 10
       checkpoint_every: 1000
-      data: {max_points: 16384, max_obstacles: 4096}
+      data: {max_points: 16384, max_obstacles: 4096, cache: false}
       model:
         ssp: {voxel_m: 0.2, max_nodes: 1024, k: 8, hidden: 128, layers: 4, env_dim: 256}
         gtgru: {hidden: 256, attn_dim: 128, k_env: 32}

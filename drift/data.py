@@ -51,6 +51,10 @@ class DataConfig:
             (metres; the same ground removal as the metrics, :func:`drift.metrics.obstacle_mask`).
         obstacle_z_max: upper edge of the obstacle height band.
         val_fraction: share of the train split held out for validation (by sample_id hash).
+        cache: keep each sample's capped points and obstacle points in memory after its
+            first read (the obstacle band's ground estimate is most of a sample's cost);
+            about ``12 * (max_points + max_obstacles)`` bytes per sample and per loader
+            worker, so turn it off for datasets that do not fit.
     """
 
     max_points: int = 4096
@@ -58,6 +62,7 @@ class DataConfig:
     obstacle_z_min: float = 0.2
     obstacle_z_max: float = 1.5
     val_fraction: float = 0.1
+    cache: bool = True
 
 
 def _channel_stats(entry: Any, channels: int, key: str) -> np.ndarray:
@@ -254,9 +259,13 @@ class ShardDataset(Dataset[dict[str, Any]]):
                 if is_validation(self.shards[s].sample_id[r], self.cfg.val_fraction) == want_val
             ]
         self.index = np.asarray(index, dtype=np.int64).reshape(-1, 2)
+        self._clouds: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
+
+    def _cloud(self, sh: _Shard, r: int, sid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return _capped_cloud(sh, r, sid, self.cfg)
 
     def sample_ids(self) -> list[str]:
         return [self.shards[s].sample_id[r] for s, r in self.index]
@@ -265,18 +274,9 @@ class ShardDataset(Dataset[dict[str, Any]]):
         s, r = (int(v) for v in self.index[i])
         sh = self.shards[s]
         sid = sh.sample_id[r]
-        xyz = sh.xyz[sh.xyz_off[r] : sh.xyz_off[r + 1]].reshape(-1, 3)
-        frame = sh.frame[sh.frame_off[r] : sh.frame_off[r + 1]]
-        band = MetricsConfig(
-            obstacle_z_min=self.cfg.obstacle_z_min, obstacle_z_max=self.cfg.obstacle_z_max
-        )
-        obst = xyz[obstacle_mask(xyz, band)]
-        keep = subsample_indices(len(xyz), self.cfg.max_points, sid, 0)
-        if keep is not None:
-            xyz, frame = xyz[keep], frame[keep]
-        keep_o = subsample_indices(len(obst), self.cfg.max_obstacles, sid, 1)
-        if keep_o is not None:
-            obst = obst[keep_o]
+        xyz, frame, obst = self._clouds.get(i) or self._cloud(sh, r, sid)
+        if self.cfg.cache:
+            self._clouds[i] = (xyz, frame, obst)
         return {
             "sample_id": sid,
             "stamp_ns": int(sh.stamp_ns[r]),
@@ -289,6 +289,23 @@ class ShardDataset(Dataset[dict[str, Any]]):
             "traj": sh.traj[r].reshape(HORIZON, 2),
             "challenge": bool(sh.challenge[r]),
         }
+
+
+def _capped_cloud(
+    sh: _Shard, r: int, sid: str, cfg: DataConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One row's points, their frame index and its obstacle points, capped (seeded by id)."""
+    xyz = sh.xyz[sh.xyz_off[r] : sh.xyz_off[r + 1]].reshape(-1, 3)
+    frame = sh.frame[sh.frame_off[r] : sh.frame_off[r + 1]]
+    band = MetricsConfig(obstacle_z_min=cfg.obstacle_z_min, obstacle_z_max=cfg.obstacle_z_max)
+    obst = xyz[obstacle_mask(xyz, band)]
+    keep = subsample_indices(len(xyz), cfg.max_points, sid, 0)
+    if keep is not None:
+        xyz, frame = xyz[keep], frame[keep]
+    keep_o = subsample_indices(len(obst), cfg.max_obstacles, sid, 1)
+    if keep_o is not None:
+        obst = obst[keep_o]
+    return xyz, frame, obst
 
 
 def _pad(arrays: Sequence[np.ndarray], width: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -365,6 +365,23 @@ def length_ratio(
     return expert_m / astar_m
 
 
+def anchor_metrics(
+    occ: OccupancyMap,
+    anchor_pose_xyyaw: np.ndarray,
+    traj_expert_local: np.ndarray | None,
+    thresholds: ChallengeThresholds,
+) -> dict[str, float | None]:
+    """The metrics that depend on the anchor alone (not on the goal): clutter, length_ratio.
+
+    Every goal of one anchor shares them, so callers with several goals per anchor
+    compute them once and pass them to :func:`sample_metrics` as ``per_anchor``.
+    """
+    return {
+        "clutter": clutter(occ, anchor_pose_xyyaw, radius_m=thresholds.clutter_radius_m),
+        "length_ratio": length_ratio(occ, anchor_pose_xyyaw, traj_expert_local),
+    }
+
+
 def sample_metrics(
     occ: OccupancyMap,
     anchor_pose_xyyaw: np.ndarray,
@@ -374,6 +391,7 @@ def sample_metrics(
     thresholds: ChallengeThresholds,
     *,
     driven_jerk: float | None = None,
+    per_anchor: dict[str, float | None] | None = None,
 ) -> dict[str, float | bool | None]:
     """All challenge metrics of one sample and its ``challenge`` flag.
 
@@ -388,12 +406,18 @@ def sample_metrics(
             labelling stage computes it from odometry); when given it is used as is,
             otherwise the jerk is estimated from the 16 expert waypoints, which smooths
             out swerves shorter than the waypoint spacing.
+        per_anchor: :func:`anchor_metrics` of this anchor, when already computed.
 
     Returns:
         ``width_m``, ``clutter``, ``expert_jerk``, ``length_ratio`` (float or None) and
         ``challenge`` (bool: any criterion holds, the stored column of DESIGN §3;
         ``filter-challenge --mode all`` recombines the stored metrics).
     """
+    shared = (
+        per_anchor
+        if per_anchor is not None
+        else anchor_metrics(occ, anchor_pose_xyyaw, traj_expert_local, thresholds)
+    )
     values: dict[str, float | None] = {
         "width_m": width_m(
             occ,
@@ -402,7 +426,7 @@ def sample_metrics(
             cap_m=thresholds.width_cap_m,
             unknown_blocks=thresholds.unknown_blocks_width,
         ),
-        "clutter": clutter(occ, anchor_pose_xyyaw, radius_m=thresholds.clutter_radius_m),
+        "clutter": shared["clutter"],
         "expert_jerk": driven_jerk
         if driven_jerk is not None
         else expert_jerk(
@@ -411,7 +435,7 @@ def sample_metrics(
             hz=thresholds.jerk_hz,
             interpolation=thresholds.jerk_interpolation,
         ),
-        "length_ratio": length_ratio(occ, anchor_pose_xyyaw, traj_expert_local),
+        "length_ratio": shared["length_ratio"],
     }
     out: dict[str, float | bool | None] = dict(values)
     out["challenge"] = any(thresholds.flags(values).values())

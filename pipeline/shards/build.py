@@ -125,7 +125,7 @@ def bag_rows(
     split in ``dropped``: the ground truth must score PCR 0 (DESIGN §6).
     """
     dropped = dropped if dropped is not None else Counter()
-    from pipeline.mining.metrics import sample_metrics
+    from pipeline.mining.metrics import anchor_metrics, sample_metrics
 
     labels = _read_labels(labels_root / bag / LABELS)
     folder = ExtractFolder(extract_root / bag)
@@ -159,6 +159,7 @@ def bag_rows(
         )
     rows: list[dict[str, Any]] = []
     mask_of: tuple[int, np.ndarray] | None = None
+    shared: dict[tuple[int, bytes], dict[str, float | None]] = {}
     for i, xyz, fidx in iter_sample_clouds(folder, poses, frames, cfg.crop_radius_m, cfg.voxel_m):
         if check is not None:
             if mask_of is None or mask_of[0] != int(frames[i, 0]):
@@ -168,6 +169,13 @@ def bag_rows(
                 dropped[str(split[i])] += 1
                 continue
         has_expert = bool(np.isfinite(expert[i]).all())
+        # every goal of an anchor shares its clutter and length ratio (one A* per anchor)
+        key = (int(frames[i, 0]), expert[i].tobytes())
+        if key not in shared:
+            shared.clear()
+            shared[key] = anchor_metrics(
+                occ, anchor_pose[i], expert[i] if has_expert else None, thresholds
+            )
         metrics = sample_metrics(
             occ,
             anchor_pose[i],
@@ -178,6 +186,7 @@ def bag_rows(
             driven_jerk=float(driven_jerk[i])
             if has_expert and np.isfinite(driven_jerk[i])
             else None,
+            per_anchor=shared[key],
         )
         rows.append(
             {
