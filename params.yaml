@@ -153,6 +153,11 @@ train:
     stage2_coll_mult: 3.0
     r_safe: 0.3
     dtw_gamma: 0.1
+  # the paper's output form for every row: waypoints straight from the network. `true`
+  # predicts a residual around the straight line to the goal, which makes FDE nearly
+  # free for deterministic regressors (BC FDE 0.002 m) and hides DTG's missed goals.
+  model:
+    target_anchor: false
   data:
     max_points: 4096
     max_obstacles: 1024
@@ -163,7 +168,9 @@ train:
     quick:
       epochs: 15
       stage1_epochs: 10
-      max_steps: 500
+      # 300 steps keep the default DAG near 20 minutes on a 2-core CPU; every row is
+      # under-trained at this budget (see README "Measured figures")
+      max_steps: 300
       batch_size: 32
       lr: 0.002
       weight_decay: 0.0001
@@ -171,7 +178,7 @@ train:
       grad_clip: 1.0
       ema_decay: 0.99
       num_workers: 0
-      threads: 1
+      threads: 2                # dvc repro runs one stage at a time: use both cores
       val_every: 100
       val_samples: 64
       val_steps: 10

@@ -14,6 +14,7 @@ machine sees the same points for the same sample.
 
 from __future__ import annotations
 
+import functools
 import json
 import zlib
 from dataclasses import dataclass
@@ -201,6 +202,21 @@ class _Shard:
 
 
 def _read_shard(path: Path) -> _Shard:
+    """One shard's columns as numpy; a file already read (same size and mtime) is reused,
+    so the train and validation parts of a split share one copy in memory."""
+    st = path.stat() if path.is_file() else None
+    if st is None:
+        return _load_shard(path)
+    return _load_shard_cached(str(path.resolve()), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _load_shard_cached(path: str, mtime_ns: int, size: int) -> _Shard:
+    del mtime_ns, size  # part of the cache key only
+    return _load_shard(Path(path))
+
+
+def _load_shard(path: Path) -> _Shard:
     try:
         pf = pq.ParquetFile(path, memory_map=True)
     except (OSError, pa.ArrowInvalid) as err:

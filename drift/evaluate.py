@@ -177,8 +177,9 @@ def evaluate(
         planner, batch_to(first, device), cfg.sampler, cfg.steps, cfg.latency_runs, cfg.seed
     )
     diffusion = getattr(planner, "diffusion", None)
-    # deterministic planners (BC, S2TNet, ...) plan in one forward pass, without a sampler
-    sampler = cfg.sampler if isinstance(diffusion, Diffusion) else "none"
+    # other planners plan in one forward pass: deterministic (BC, S2TNet: "none") or
+    # from one sampled latent (CVAE: "latent")
+    sampler = cfg.sampler if isinstance(diffusion, Diffusion) else planner.sampling
     steps = (
         len(diffusion.timesteps(cfg.sampler, cfg.steps)) if isinstance(diffusion, Diffusion) else 1
     )

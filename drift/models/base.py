@@ -35,6 +35,9 @@ class Planner(nn.Module):
 
     #: registry name, e.g. "drift", "bc"
     name: str = "planner"
+    #: how a non-diffusion planner plans, for the results table: "none" for a
+    #: deterministic forward pass, "latent" for one decoder pass from a sampled z
+    sampling: str = "none"
 
     def loss(
         self, batch: Batch, weights: dict[str, float] | None = None

@@ -48,6 +48,7 @@ class CVAEPlanner(BaselinePlanner):
     """Posterior MLP q(z | τ, c), decoder MLP p(τ | z, c), prior N(0, I)."""
 
     name = "cvae"
+    sampling = "latent"
     cfg: CVAEConfig
 
     def __init__(self, cfg: CVAEConfig, normalizer: Normalizer | None = None) -> None:
