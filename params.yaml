@@ -190,6 +190,29 @@ train:
         bev: {hidden: 8, env_dim: 64, vel_channels: 16}
         gtgru: {hidden: 64, attn_dim: 32, k_env: 16}
         diffusion: {steps: 100}
+    # quick's model and loss at 2,000 steps on one core (~8 min per row here): how far
+    # the ordering moves with training budget, outside the 20-minute default DAG
+    long:
+      epochs: 100
+      stage1_epochs: 60
+      max_steps: 2000
+      batch_size: 32
+      lr: 0.002
+      weight_decay: 0.0001
+      warmup_steps: 100
+      grad_clip: 1.0
+      ema_decay: 0.995
+      num_workers: 0
+      threads: 1
+      val_every: 500
+      val_samples: 64
+      val_steps: 10
+      checkpoint_every: 500
+      model:
+        ssp: {voxel_m: 0.2, max_nodes: 128, k: 8, hidden: 32, layers: 3, env_dim: 64, vel_channels: 16}
+        bev: {hidden: 8, env_dim: 64, vel_channels: 16}
+        gtgru: {hidden: 64, attn_dim: 32, k_env: 16}
+        diffusion: {steps: 100}
     paper:
       epochs: 200
       stage1_epochs: 120

@@ -37,11 +37,6 @@ class Ablation(StrEnum):
     attention = "attention"
 
 
-class Preset(StrEnum):
-    quick = "quick"
-    paper = "paper"
-
-
 class Device(StrEnum):
     auto = "auto"
     cpu = "cpu"
@@ -108,8 +103,10 @@ def train_cmd(
     out: Path = typer.Option(..., "--out", help="Run folder, e.g. runs/drift."),
     model: Model = typer.Option(Model.drift, "--model", help="Planner to train."),
     ablate: Ablation | None = typer.Option(None, "--ablate", help="DRIFT ablation."),
-    preset: Preset | None = typer.Option(
-        None, "--preset", help="train.presets.<name> (default: train.preset)."
+    preset: str | None = typer.Option(
+        None,
+        "--preset",
+        help="A preset defined under train.presets (quick, long, paper; default: train.preset).",
     ),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.pt."),
     max_steps: int | None = typer.Option(
@@ -125,7 +122,7 @@ def train_cmd(
 
     cfg = train_config(
         _section("train", params),
-        preset.value if preset else None,
+        preset,
         max_steps=max_steps,
         device=device.value if device else None,
     )

@@ -86,6 +86,31 @@ def ring_points(n: int = 120, radius: float = 4.0) -> np.ndarray:
     )
 
 
+def post_points(posts: list[tuple[float, float]], pose: np.ndarray) -> np.ndarray:
+    """What the LiDAR at ``pose`` = (x, y, yaw) sees of posts standing at world ``posts``.
+
+    Each post is a 0.2 m radius column 0.1-1.0 m tall on a 3 m patch of ground points, so
+    the per-sample ground estimate finds the ground beside it. Points are in the LiDAR
+    frame (0.7 m above base_link, scene_factory's extrinsic), within 25 m.
+    """
+    a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    z = np.arange(0.1, 1.01, 0.1)
+    ring = np.stack([0.2 * np.cos(a), 0.2 * np.sin(a)], axis=1)
+    column = np.column_stack([np.tile(ring, (len(z), 1)), np.repeat(z, len(ring))])
+    g = np.arange(-1.5, 1.51, 0.25)
+    gx, gy = np.meshgrid(g, g)
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    one = np.vstack([column, ground])
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    out = []
+    for px, py in posts:
+        if np.hypot(px - pose[0], py - pose[1]) > 25.0:
+            continue
+        dx, dy = one[:, 0] + px - pose[0], one[:, 1] + py - pose[1]
+        out.append(np.column_stack([c * dx + s * dy, -s * dx + c * dy, one[:, 2] - 0.7]))
+    return np.vstack(out).astype(np.float32) if out else np.zeros((0, 3), np.float32)
+
+
 def make_world(
     root: Path,
     *,
@@ -97,6 +122,7 @@ def make_world(
     empty_scans: bool = False,
     occ: OccupancyMap | None = None,
     t0_ns: int = 1_000 * NS,
+    posts: list[tuple[float, float]] | None = None,
 ) -> World:
     """Write extract/, register/ and map/ for a drive of ``duration_s`` through the corridor.
 
@@ -110,12 +136,21 @@ def make_world(
         empty_scans: every scan has zero points.
         occ: the map (default :func:`corridor_map`).
         t0_ns: the first stamp.
+        posts: world (x, y) of posts that the scans see but the map does not have
+            (:func:`post_points`), as when the map's evidence from other visits cleared
+            them.
     """
     occ = occ if occ is not None else corridor_map()
     ts = np.arange(0.0, duration_s, 1.0 / SCAN_HZ)
     stamps = t0_ns + np.round(ts * NS).astype(np.int64)
     pts = np.zeros((0, 3), np.float32) if empty_scans else ring_points()
     scans = [(int(s), pts) for s in stamps]
+    if posts:
+        poses_t = drive_xyyaw(ts)
+        scans = [
+            (st, np.vstack([pts, post_points(posts, p)]))
+            for (st, _), p in zip(scans, poses_t, strict=True)
+        ]
     to = np.arange(0.0, duration_s + 0.5, 1.0 / ODOM_HZ)
     if odom_gap is not None:
         to = to[(to < odom_gap[0]) | (to > odom_gap[1])]

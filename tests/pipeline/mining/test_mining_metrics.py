@@ -214,6 +214,19 @@ def test_sample_metrics_combines_the_criteria() -> None:
     assert wide["challenge"] is False
 
 
+def test_per_anchor_metrics_give_the_same_sample_metrics() -> None:
+    from pipeline.mining.metrics import anchor_metrics
+
+    occ, th = corridor_map(1.5), ChallengeThresholds()
+    dt = np.arange(1, 17) * 0.9
+    shared = anchor_metrics(occ, np.zeros(3), STRAIGHT, th)
+    assert set(shared) == {"clutter", "length_ratio"}
+    assert shared["length_ratio"] == pytest.approx(1.0, rel=0.01)
+    once = sample_metrics(occ, np.zeros(3), STRAIGHT, STRAIGHT, dt, th)
+    reused = sample_metrics(occ, np.zeros(3), STRAIGHT, STRAIGHT, dt, th, per_anchor=shared)
+    assert once == reused
+
+
 def test_to_map_rotates_then_translates() -> None:
     out = to_map(np.array([1.0, 2.0, math.pi / 2]), np.array([[1.0, 0.0], [0.0, 1.0]]))
     np.testing.assert_allclose(out, [[1.0, 3.0], [0.0, 2.0]], atol=1e-12)

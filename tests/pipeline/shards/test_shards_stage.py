@@ -242,3 +242,82 @@ def test_ring_fixture_is_what_the_test_assumes() -> None:
     ring = ring_points()
     assert np.allclose(np.hypot(ring[:, 0], ring[:, 1]), 4.0) and np.allclose(ring[:, 2], -0.5)
     assert NS == 1_000_000_000
+
+
+def _gt_pcr(dataset: Path) -> dict[str, float]:
+    from drift.metrics import MetricsConfig, obstacle_band, sanity_ground_truth
+
+    reader, cfg, out = ShardReader(dataset), MetricsConfig(), {}
+    for split in ("train", "test"):
+        a = reader.read(split)
+        if len(a["sample_id"]) == 0:
+            continue
+        obst = [obstacle_band(x, cfg) for x in a["lidar_xyz"]]
+        out[split] = sanity_ground_truth(a["traj_gt"], a["goal_local"], obst, cfg)["PCR"]
+    return out
+
+
+@pytest.fixture(scope="module")
+def posts_world(tmp_path_factory: pytest.TempPathFactory) -> World:
+    # posts on the driven line that the scans show and the map lacks
+    root = tmp_path_factory.mktemp("posts")
+    return make_world(root, duration_s=20.0, posts=[(9.0, 0.0), (14.0, 0.3), (20.0, 0.0)])
+
+
+def test_labels_planned_on_the_map_alone_hit_what_the_cloud_shows(
+    posts_world: World, tmp_path: Path
+) -> None:
+    w = posts_world
+    run_label(w.extract, w.register, w.map, tmp_path / "labels", CFG, SPLIT)
+    run_shard(tmp_path / "labels", w.extract, w.register, w.map, tmp_path / "ds",
+              ShardConfig(), ChallengeThresholds())  # fmt: skip
+    pcr = _gt_pcr(tmp_path / "ds")
+    assert max(pcr.values()) > 10.0, pcr
+
+
+def test_labels_checked_against_their_own_cloud_are_replanned_to_pcr_zero(
+    posts_world: World, tmp_path: Path
+) -> None:
+    from pipeline.geometry.obstacles import Clearance
+    from pipeline.labelling.clouds import CloudSpec
+
+    w = posts_world
+    report = run_label(w.extract, w.register, w.map, tmp_path / "labels", CFG, SPLIT,
+                       clouds=CloudSpec())  # fmt: skip
+    bag = report["bags"][w.bag_id]
+    check = bag["own_cloud_check"]
+    assert check["replanned"] > 0
+    assert check["checked"] == sum(bag["samples"].values()) + check.get("label_hits_own_cloud", 0)
+    info, _ = run_shard(tmp_path / "labels", w.extract, w.register, w.map, tmp_path / "ds",
+                        ShardConfig(), ChallengeThresholds(), check=Clearance())  # fmt: skip
+    assert info.labels_dropped == {"train": 0, "test": 0}
+    assert _gt_pcr(tmp_path / "ds") == {"train": 0.0, "test": 0.0}
+
+
+def test_shard_check_leaves_out_and_counts_colliding_labels(
+    posts_world: World, tmp_path: Path
+) -> None:
+    from pipeline.geometry.obstacles import Clearance
+
+    w = posts_world
+    run_label(w.extract, w.register, w.map, tmp_path / "labels", CFG, SPLIT)
+    args = (tmp_path / "labels", w.extract, w.register, w.map)
+    kept, _ = run_shard(*args, tmp_path / "all", ShardConfig(), ChallengeThresholds())
+    info, _ = run_shard(*args, tmp_path / "ds", ShardConfig(), ChallengeThresholds(),
+                        check=Clearance())  # fmt: skip
+    dropped = info.labels_dropped
+    assert sum(dropped.values()) > 0
+    assert {s: info.counts[s] + dropped[s] for s in dropped} == kept.counts
+    assert DatasetInfo.load(tmp_path / "ds" / INFO_PATH).labels_dropped == dropped
+    # what is left scores PCR 0 (a split can be left empty here: the posts stand on the
+    # driven line, so without re-planning most labels run into them)
+    pcr = _gt_pcr(tmp_path / "ds")
+    assert pcr and set(pcr.values()) == {0.0}
+
+
+def test_clearance_reads_the_metrics_section() -> None:
+    from pipeline.geometry.obstacles import Clearance
+
+    c = Clearance.from_metrics({"collision_radius": 0.25, "obstacle_z_min": 0.1, "dt": 0.2})
+    assert c.collision_radius == 0.25 and c.band.z_min == 0.1
+    assert c.band.z_max == Clearance().band.z_max and c.densify_m == Clearance().densify_m
