@@ -12,11 +12,17 @@ scatter path would need a flattened ``edge_index`` (``B·Nn·k`` rows) and a
 ``topk``/``gather`` and costs an extra dependency. Measured on this 2-core CPU with the
 quick preset (B = 1, 256 nodes), the whole encoder runs in about 2 ms.
 
-Node cap: when a cloud has more than ``max_nodes`` occupied voxels, the nodes nearest to
-the robot (xy distance) are kept. The plan spans at most 15 m of a 30 m cloud, so the far
-half of the scene matters least; the choice is deterministic (no RNG at eval) and costs
-one sort, whereas farthest-point sampling needs ``max_nodes`` sequential steps, which on
-batch 1 alone would eat most of the 30 ms latency budget.
+Node cap: when a cloud has more than ``max_nodes`` occupied voxels, voxels holding an
+obstacle point (the batch's ``obstacles``: the sample's points in the obstacle band above
+its local ground, the same points PCR and L_coll use) are kept first, nearest to the robot
+(xy distance) first, and the remaining slots go to the nearest other voxels. Ranking by
+distance alone kept the 128 nearest voxels of the quick preset, which are ground within a
+few metres of the robot: the obstacles 3-15 m ahead that a plan must avoid never reached
+the encoder, and every planner collided almost exactly where the straight line to the
+goal collides (97.8 % of those samples for DRIFT, 0.0 % elsewhere). The choice is
+deterministic (no RNG at eval) and costs one sort, whereas farthest-point sampling needs
+``max_nodes`` sequential steps, which on batch 1 alone would eat most of the 30 ms
+latency budget.
 """
 
 from __future__ import annotations
@@ -47,7 +53,9 @@ class SSPConfig:
 
     Attributes:
         voxel_m: voxel edge of the node grid (paper: 0.2 m).
-        max_nodes: node cap per sample (nearest to the robot kept).
+        max_nodes: node cap per sample (obstacle voxels first, then nearest to the robot).
+        obstacle_first: fill the node cap with voxels of obstacle points first (see the
+            module docstring); False ranks every voxel by distance alone.
         k: neighbours of the kNN graph (paper: 8).
         hidden: width of every EdgeConv layer.
         layers: number of stacked EdgeConv layers.
@@ -66,10 +74,15 @@ class SSPConfig:
     env_dim: int = 128
     coord_scale_m: float = 15.0
     density_scale: float = 3.0
+    obstacle_first: bool = True
 
 
 def voxelize(
-    points: torch.Tensor, mask: torch.Tensor, voxel_m: float, max_nodes: int
+    points: torch.Tensor,
+    mask: torch.Tensor,
+    voxel_m: float,
+    max_nodes: int,
+    priority: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Batched voxel grid: one node per occupied voxel, centroid and point count.
 
@@ -78,6 +91,8 @@ def voxelize(
         mask: (B, N) bool, True for real points.
         voxel_m: voxel edge in metres.
         max_nodes: cap on nodes per sample; the nearest to the origin (xy) are kept.
+        priority: (B, N) bool; voxels holding a priority point are kept before all
+            others (each group nearest first).
 
     Returns:
         ``centroid (B, Nn, 3)``, ``count (B, Nn)`` float, ``node_mask (B, Nn)`` bool, where
@@ -106,8 +121,13 @@ def voxelize(
     counts.index_add_(0, inverse, torch.ones_like(flat_pts[:, 0]))
     cent = sums / counts.unsqueeze(1)
     vb = uniq >> (3 * _KEY_BITS)
-    # Order voxels by (sample, xy distance) so the first max_nodes of each sample are kept.
+    # Order voxels by (sample, priority, xy distance): the first max_nodes of each are kept.
     dist = torch.linalg.vector_norm(cent[:, :2], dim=1)
+    if priority is not None:
+        hits = torch.zeros(nv, dtype=points.dtype, device=device)
+        hits.index_add_(0, inverse, priority[mask].to(points.dtype))
+        # a rank offset beyond any distance in the cloud puts priority voxels first
+        dist = dist + (hits <= 0).to(points.dtype) * (dist.max() + 1.0)
     dist_rank = torch.argsort(dist)
     order = dist_rank[torch.argsort(vb[dist_rank], stable=True)]
     vb, cent, counts = vb[order], cent[order], counts[order]
@@ -188,8 +208,8 @@ class VelocityCNN(nn.Module):
 class SSPEncoder(SceneEncoder):
     """Voxel graph + dynamic EdgeConv + velocity CNN → ``SceneEncoding`` (goal excluded).
 
-    Reads ``points``, ``points_mask`` (metres) and ``vel_hist`` (normalized by the planner)
-    from the batch; never reads ``goal``.
+    Reads ``points``, ``points_mask``, ``obstacles``, ``obstacles_mask`` (metres) and
+    ``vel_hist`` (normalized by the planner) from the batch; never reads ``goal``.
     """
 
     def __init__(self, cfg: SSPConfig) -> None:
@@ -208,9 +228,13 @@ class SSPEncoder(SceneEncoder):
 
     def forward(self, batch: Batch) -> SceneEncoding:
         cfg = self.cfg
-        cent, count, nmask = voxelize(
-            batch["points"], batch["points_mask"], cfg.voxel_m, cfg.max_nodes
-        )
+        points, mask, priority = batch["points"], batch["points_mask"], None
+        if cfg.obstacle_first and "obstacles" in batch:
+            obst, omask = batch["obstacles"], batch["obstacles_mask"]
+            points = torch.cat([obst, points], dim=1)
+            mask = torch.cat([omask, mask], dim=1)
+            priority = torch.cat([omask, torch.zeros_like(batch["points_mask"])], dim=1)
+        cent, count, nmask = voxelize(points, mask, cfg.voxel_m, cfg.max_nodes, priority)
         feat = torch.cat(
             [cent / cfg.coord_scale_m, torch.log1p(count).unsqueeze(-1) / cfg.density_scale],
             dim=-1,

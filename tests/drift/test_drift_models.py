@@ -42,6 +42,20 @@ def test_node_cap_keeps_the_nearest_voxels() -> None:
     assert sorted(cent[0, :, 0].round().tolist()) == [0.0, 1.0, 2.0, 3.0]
 
 
+def test_voxelize_keeps_priority_voxels_first() -> None:
+    # ten ground points 1-10 m ahead, and two obstacle points 12 and 14 m ahead
+    near = [[float(x), 0.0, -0.5] for x in range(1, 11)]
+    pts = torch.tensor([[*near, [12.0, 1.0, 0.5], [14.0, -1.0, 0.5]]])
+    mask = torch.ones(1, 12, dtype=torch.bool)
+    prio = torch.zeros(1, 12, dtype=torch.bool)
+    prio[0, 10:] = True
+    plain, _, _ = voxelize(pts, mask, 0.2, 4)
+    assert sorted(plain[0, :, 0].tolist()) == pytest.approx([1.0, 2.0, 3.0, 4.0])
+    first, _, m = voxelize(pts, mask, 0.2, 4, prio)
+    kept = sorted(round(v) for v in first[0, m[0], 0].tolist())
+    assert kept == [1, 2, 12, 14]
+
+
 def test_voxelize_batches_and_empty_clouds() -> None:
     pts = torch.randn(3, 50, 3) * 5
     mask = torch.ones(3, 50, dtype=torch.bool)

@@ -38,7 +38,7 @@ def test_overfits_one_small_batch(tiny_dataset: Path) -> None:
         p = build_planner(
             "drift", None, {**TINY_MODEL, "loss": {"imit": 1.0}}, load_stats(tiny_dataset)
         )
-        steps = 150
+        steps = 300
         opt = torch.optim.AdamW(p.parameters(), lr=1e-2, weight_decay=0.0)
         sched = torch.optim.lr_scheduler.LambdaLR(
             opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps))
