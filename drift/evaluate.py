@@ -172,6 +172,11 @@ def evaluate(
     res = predict(planner, ds, cfg, device)
     values = M.per_sample(res["pred"], res["gt"], res["goal"], res["obst"], mcfg)
     summary = M.summarize(values, mcfg)
+    summary.update(
+        M.against_straight_line(
+            values["collided"], res["goal"], res["obst"], mcfg, res["gt"].shape[1]
+        )
+    )
     first, _ = collate_with_ids([ds[0]])
     lat = measure_latency(
         planner, batch_to(first, device), cfg.sampler, cfg.steps, cfg.latency_runs, cfg.seed

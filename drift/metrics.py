@@ -182,6 +182,35 @@ def straight_line(goal: np.ndarray, m: int = 16) -> np.ndarray:
     return np.asarray(goal, dtype=np.float64)[:, None, :] * s[None, :, None]
 
 
+def against_straight_line(
+    collided: np.ndarray,
+    goal: np.ndarray,
+    obstacles: Sequence[np.ndarray],
+    cfg: MetricsConfig | None = None,
+    m: int = 16,
+) -> dict[str, float | None]:
+    """Whether a planner steers around obstacles, or collides where going straight would.
+
+    Splits the samples by whether the straight line to ``goal`` collides (as for PCR) and
+    gives the planner's PCR in each part: ``line_PCR`` (the straight line's own PCR),
+    ``PCR_line_hits`` (the planner's PCR where the line collides; 100 means it never
+    avoids what the line hits) and ``PCR_line_clear`` (where the line is clear). None
+    where a part is empty.
+    """
+    cfg = cfg or MetricsConfig()
+    line = collisions(straight_line(goal, m), obstacles, cfg.collision_radius, cfg.densify_m)
+    col = np.asarray(collided, dtype=bool)
+
+    def pct(sel: np.ndarray) -> float | None:
+        return float(100.0 * col[sel].mean()) if sel.any() else None
+
+    return {
+        "line_PCR": float(100.0 * line.mean()) if len(line) else None,
+        "PCR_line_hits": pct(line),
+        "PCR_line_clear": pct(~line),
+    }
+
+
 def sanity_ground_truth(
     gt: np.ndarray,
     goal: np.ndarray,

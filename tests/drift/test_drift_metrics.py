@@ -91,3 +91,15 @@ def test_obstacle_band_removes_sloped_ground_keeps_posts() -> None:
     obst = obstacle_band(np.vstack([ground, post]), MetricsConfig())
     assert len(obst) == len(post)
     np.testing.assert_allclose(np.sort(obst[:, 2]), np.sort(post[:, 2]))
+
+
+def test_against_straight_line_splits_by_where_the_line_collides() -> None:
+    goal = np.array([[10.0, 0.0], [10.0, 0.0], [10.0, 0.0], [10.0, 0.0]])
+    post = np.array([[5.0, 0.0, 0.5]])
+    obst = [post, post, np.zeros((0, 3)), np.zeros((0, 3))]
+    # samples 0, 1: the line hits the post; the planner avoids it in 1 only
+    collided = np.array([True, False, False, True])
+    out = M.against_straight_line(collided, goal, obst)
+    assert out == {"line_PCR": 50.0, "PCR_line_hits": 50.0, "PCR_line_clear": 50.0}
+    none = M.against_straight_line(collided[2:], goal[2:], obst[2:])
+    assert none["PCR_line_hits"] is None and none["line_PCR"] == 0.0
