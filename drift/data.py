@@ -14,7 +14,6 @@ machine sees the same points for the same sample.
 
 from __future__ import annotations
 
-import functools
 import json
 import zlib
 from dataclasses import dataclass
@@ -202,21 +201,6 @@ class _Shard:
 
 
 def _read_shard(path: Path) -> _Shard:
-    """One shard's columns as numpy; a file already read (same size and mtime) is reused,
-    so the train and validation parts of a split share one copy in memory."""
-    st = path.stat() if path.is_file() else None
-    if st is None:
-        return _load_shard(path)
-    return _load_shard_cached(str(path.resolve()), st.st_mtime_ns, st.st_size)
-
-
-@functools.lru_cache(maxsize=64)
-def _load_shard_cached(path: str, mtime_ns: int, size: int) -> _Shard:
-    del mtime_ns, size  # part of the cache key only
-    return _load_shard(Path(path))
-
-
-def _load_shard(path: Path) -> _Shard:
     try:
         pf = pq.ParquetFile(path, memory_map=True)
     except (OSError, pa.ArrowInvalid) as err:
@@ -256,14 +240,25 @@ class ShardDataset(Dataset[dict[str, Any]]):
         split: ``train``, ``test`` or ``challenge``.
         cfg: point caps, obstacle band and validation fraction.
         part: ``all``, ``train`` (train minus validation) or ``val``.
+        share: another dataset of the same split whose loaded shards this one reuses
+            (the train and validation parts of one split), instead of reading them again.
     """
 
     def __init__(
-        self, shards: Path, split: str, cfg: DataConfig | None = None, part: str = "all"
+        self,
+        shards: Path,
+        split: str,
+        cfg: DataConfig | None = None,
+        part: str = "all",
+        share: ShardDataset | None = None,
     ) -> None:
         self.cfg = cfg or DataConfig()
         self.files = split_files(Path(shards), split)
-        self.shards = [_read_shard(f) for f in self.files]
+        self.shards: list[_Shard]
+        if share is not None and share.files == self.files:
+            self.shards = share.shards
+        else:
+            self.shards = [_read_shard(f) for f in self.files]
         index = [(s, r) for s, sh in enumerate(self.shards) for r in range(len(sh.sample_id))]
         if part != "all":
             if part not in ("train", "val"):
@@ -280,9 +275,6 @@ class ShardDataset(Dataset[dict[str, Any]]):
     def __len__(self) -> int:
         return int(self.index.shape[0])
 
-    def _cloud(self, sh: _Shard, r: int, sid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return _capped_cloud(sh, r, sid, self.cfg)
-
     def sample_ids(self) -> list[str]:
         return [self.shards[s].sample_id[r] for s, r in self.index]
 
@@ -290,9 +282,12 @@ class ShardDataset(Dataset[dict[str, Any]]):
         s, r = (int(v) for v in self.index[i])
         sh = self.shards[s]
         sid = sh.sample_id[r]
-        xyz, frame, obst = self._clouds.get(i) or self._cloud(sh, r, sid)
-        if self.cfg.cache:
-            self._clouds[i] = (xyz, frame, obst)
+        cloud = self._clouds.get(i)
+        if cloud is None:
+            cloud = _capped_cloud(sh, r, sid, self.cfg)
+            if self.cfg.cache:
+                self._clouds[i] = cloud
+        xyz, frame, obst = cloud
         return {
             "sample_id": sid,
             "stamp_ns": int(sh.stamp_ns[r]),

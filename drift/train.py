@@ -229,12 +229,12 @@ def train(
     stats = load_stats(shards)
     train_ds = ShardDataset(shards, "train", cfg.data, part="train")
     val_cfg = dataclasses.replace(cfg.data, max_obstacles=None)
-    val_ds = ShardDataset(shards, "train", val_cfg, part="val")
+    val_ds = ShardDataset(shards, "train", val_cfg, part="val", share=train_ds)
     if len(train_ds) == 0:
         raise DataError(f"{shards}: the train split has no rows outside the validation hold-out")
     if len(val_ds) == 0:
         # a tiny split can hash every row into train; validate on train rows then
-        val_ds = ShardDataset(shards, "train", val_cfg, part="train")
+        val_ds = ShardDataset(shards, "train", val_cfg, part="train", share=train_ds)
     val_idx = list(range(min(cfg.val_samples, len(val_ds))))
     val_loader: DataLoader[Any] = DataLoader(
         torch.utils.data.Subset(val_ds, val_idx), batch_size=cfg.batch_size, collate_fn=collate

@@ -250,18 +250,28 @@ def inflate(
     ``clearance_weight * exp(-(d - inflation_m) / clearance_decay_m)`` beyond it,
     ``inf`` on lethal cells.
     """
-    occupied = grid == OCCUPIED
+    near, cost = _inflation(
+        grid == OCCUPIED, resolution_m, inflation_m, clearance_weight, clearance_decay_m
+    )
+    lethal = near | (grid == UNKNOWN) if unknown_is_lethal else near
+    return lethal, np.where(lethal, np.inf, cost).astype(np.float32)
+
+
+def _inflation(
+    occupied: np.ndarray,
+    resolution_m: float,
+    inflation_m: float,
+    clearance_weight: float,
+    clearance_decay_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cells within ``inflation_m`` of an occupied cell, and the clearance cost everywhere."""
     if occupied.any():
         dist = np.asarray(ndimage.distance_transform_edt(~occupied)) * resolution_m
     else:
-        dist = np.full(grid.shape, np.inf)
-    lethal = dist <= inflation_m
-    if unknown_is_lethal:
-        lethal |= grid == UNKNOWN
+        dist = np.full(occupied.shape, np.inf)
     with np.errstate(over="ignore"):
         cost = clearance_weight * np.exp(-(dist - inflation_m) / clearance_decay_m)
-    cost = np.where(lethal, np.inf, cost).astype(np.float32)
-    return lethal, cost
+    return dist <= inflation_m, cost.astype(np.float32)
 
 
 def with_obstacles(
@@ -286,11 +296,10 @@ def with_obstacles(
     grid = np.where(extra, np.uint8(OCCUPIED), grid).astype(np.uint8)
     if not extra.any():
         return grid, lethal.copy(), cost.copy()
-    dist = np.asarray(ndimage.distance_transform_edt(~extra)) * resolution_m
-    near = dist <= inflation_m
+    near, extra_cost = _inflation(
+        extra, resolution_m, inflation_m, clearance_weight, clearance_decay_m
+    )
     new_lethal = lethal | near
-    with np.errstate(over="ignore"):
-        extra_cost = clearance_weight * np.exp(-(dist - inflation_m) / clearance_decay_m)
-    new_cost = np.maximum(cost, extra_cost.astype(np.float32))
+    new_cost = np.maximum(cost, extra_cost)
     new_cost = np.where(new_lethal, np.inf, new_cost).astype(np.float32)
     return grid, new_lethal, new_cost

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import ndimage
 
+from pipeline.geometry.obstacles import densify
 from pipeline.grids.occupancy_map import FREE
 from pipeline.labelling.astar import (
     GridGraph,
@@ -351,11 +352,9 @@ def plan_labels(
                 if traj is None:
                     dropped[why] += 1
                     continue
-                if not test and split is not None:
-                    dense = to_world(pose[a_idx], _densify(traj, occ.resolution))
-                    if split.is_test(dense).any():
-                        dropped["train_label_in_test_block"] += 1
-                        continue
+                if not test and enters_test_block(split, pose[a_idx], traj, occ.resolution):
+                    dropped["train_label_in_test_block"] += 1
+                    continue
                 out_anchor.append(int(a_idx))
                 out_slot.append(slot)
                 out_goal.append(gxy)
@@ -374,12 +373,11 @@ def plan_labels(
     )
 
 
-def _densify(traj: np.ndarray, step: float) -> np.ndarray:
-    """Points every ``step`` metres along origin → waypoints."""
-    p = np.vstack([np.zeros((1, 2)), traj])
-    seg = np.diff(p, axis=0)
-    n = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / step).astype(np.int64), 1)
-    idx = np.repeat(np.arange(len(seg)), n)
-    first = np.concatenate([[0], np.cumsum(n)[:-1]])
-    t = (np.arange(int(n.sum())) - first[idx]) / n[idx]
-    return np.vstack([p[idx] + seg[idx] * t[:, None], p[-1:]])
+def enters_test_block(
+    split: BlockSplit | None, pose: np.ndarray, traj: np.ndarray, step: float
+) -> bool:
+    """Whether the local label origin → waypoints, sampled every ``step``, enters a test block."""
+    if split is None:
+        return False
+    dense = densify(np.vstack([np.zeros((1, 2)), traj]), step)
+    return bool(split.is_test(to_world(pose, dense)).any())

@@ -27,7 +27,13 @@ from pipeline.geometry.obstacles import Clearance, obstacle_mask, path_hits
 from pipeline.grids.occupancy import with_obstacles
 from pipeline.labelling.astar import astar, path_length_m
 from pipeline.labelling.clouds import CloudSpec, iter_sample_clouds
-from pipeline.labelling.planner import Labels, MapContext, finish_label, to_world
+from pipeline.labelling.planner import (
+    Labels,
+    MapContext,
+    enters_test_block,
+    finish_label,
+    to_world,
+)
 
 if TYPE_CHECKING:
     from pipeline.io.extracted import ExtractFolder
@@ -66,6 +72,8 @@ def _stamped(
     cells = cells[occ.inside(cells)]
     if len(cells) == 0:
         return ctx
+    # redo the cost where the new cells change it: within the inflation plus five decay
+    # lengths (beyond that their clearance cost is under 1 % of its weight)
     pad = math.ceil((occ.inflation_m + 5 * decay) / occ.resolution) + 2
     h, w = occ.shape
     y0, x0 = (int(v) for v in np.maximum(cells.min(axis=0) - pad, 0))
@@ -80,7 +88,7 @@ def _stamped(
     grid, lethal, cost = occ.grid.copy(), occ.lethal.copy(), occ.cost.copy()
     grid[win], lethal[win], cost[win] = g, lethal_w, cost_w
     margin = round(cfg.pull_margin_m / occ.resolution)
-    blocked = ~(~lethal_w & np.isfinite(cost_w))
+    blocked = lethal_w | ~np.isfinite(cost_w)
     pull = ctx.pull_blocked.copy()
     pull[win] |= ndimage.binary_dilation(blocked, iterations=margin) if margin > 0 else blocked
     return dataclasses.replace(
@@ -116,12 +124,15 @@ def repair_labels(
             continue
         local = _stamped(ctx, pose[a], obst, cfg, *clearance_cost)
         new = _replan(local, pose[a], labels.goal_xy[j], cfg)
-        if new is not None and not hits(new[0], obst, check):
-            dense = to_world(pose[a], np.vstack([np.zeros((1, 2)), new[0]]))
-            if is_test[a] or split is None or not split.is_test(dense).any():
-                traj[j], length[j] = new
-                counts["replanned"] += 1
-                continue
+        res = ctx.occ.resolution
+        if (
+            new is not None
+            and not hits(new[0], obst, check)
+            and (is_test[a] or not enters_test_block(split, pose[a], new[0], res))
+        ):
+            traj[j], length[j] = new
+            counts["replanned"] += 1
+            continue
         keep[j] = False
         counts["label_hits_own_cloud"] += 1
     out = dataclasses.replace(

@@ -145,3 +145,14 @@ def test_stats_nested_and_scalar_forms() -> None:
     norm = Normalizer.from_stats(json.loads(json.dumps(stats)))
     assert norm.traj_lo.tolist() == [-2.0, -2.0] and norm.traj_hi.tolist() == [10.0, 10.0]
     assert norm.vel_mean.shape == (2,)
+
+
+def test_train_and_val_parts_share_one_read_of_the_shards(tiny_dataset: Path) -> None:
+    from drift.data import DataConfig, ShardDataset
+
+    train = ShardDataset(tiny_dataset, "train", DataConfig(), part="train")
+    val = ShardDataset(tiny_dataset, "train", DataConfig(), part="val", share=train)
+    assert val.shards is train.shards
+    assert not set(train.sample_ids()) & set(val.sample_ids())
+    other = ShardDataset(tiny_dataset, "test", DataConfig(), share=train)
+    assert other.shards is not train.shards
