@@ -1,6 +1,9 @@
 # Fresh-machine entry points: `make repro` and `make test`.
 VENV ?= .venv
 PY := $(VENV)/bin/python
+# dvc runs each stage's cmd in a shell: the recipes put the venv's console scripts
+# (drift-data, drift, dvc) first on PATH, so no activated venv is needed.
+BIN = $(abspath $(VENV))/bin
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 export DVC_NO_ANALYTICS := 1
@@ -32,7 +35,7 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 repro: install
-	$(VENV)/bin/dvc repro
+	PATH="$(BIN):$$PATH" $(BIN)/dvc repro
 
 lint: install
 	$(VENV)/bin/ruff check pipeline drift schemas tests bench
@@ -45,7 +48,7 @@ pytest: install
 test: lint pytest
 
 readme: install
-	$(VENV)/bin/drift report --readme
+	PATH="$(BIN):$$PATH" $(BIN)/drift report --readme
 
 clean:
 	rm -rf $(VENV)

@@ -31,34 +31,64 @@ def _tiny(params: dict[str, Any]) -> dict[str, Any]:
     return p
 
 
+def _fresh_clone(dst: Path) -> None:
+    """What `git clone` of this checkout gives: its tracked (and untracked, not ignored)
+    files, none of the ignored outputs, a new git repository with one commit."""
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+        cwd=ROOT, capture_output=True, check=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for rel in filter(None, files):
+        src = ROOT / rel
+        if src.is_file():
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+    git = ["git", "-c", "user.name=ci", "-c", "user.email=ci@example.invalid"]
+    subprocess.run([*git, "init", "-q"], cwd=dst, check=True)
+    subprocess.run([*git, "add", "-A"], cwd=dst, check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "clone"], cwd=dst, check=True)
+
+
+def _plain_path() -> str:
+    """The caller's PATH without any virtualenv's bin folder (a newcomer's shell)."""
+    venv_bins = {str(Path(sys.executable).parent), str(Path(sys.prefix) / "bin")}
+    if os.environ.get("VIRTUAL_ENV"):
+        venv_bins.add(str(Path(os.environ["VIRTUAL_ENV"]) / "bin"))
+    keep = [d for d in os.environ.get("PATH", "").split(os.pathsep) if d and d not in venv_bins]
+    return os.pathsep.join(keep or ["/usr/bin", "/bin"])
+
+
 @pytest.mark.slow
-def test_dvc_repro_runs_the_whole_chain(tmp_path: Path) -> None:
+def test_make_repro_runs_the_whole_chain_from_a_fresh_clone(tmp_path: Path) -> None:
+    """`make repro` as the README says it, in a fresh clone, with no venv on PATH.
+
+    The clone reuses this suite's installed venv (``VENV=``) instead of installing a
+    second one; its pyproject.toml is dated back so the install stamp counts as fresh.
+    What is under test is the recipe: that `dvc repro`'s stage shells find drift-data
+    and drift without an activated venv.
+    """
     work = tmp_path / "proj"
     work.mkdir()
-    shutil.copy(ROOT / "dvc.yaml", work / "dvc.yaml")
-    # stage deps name code folders: link them so DVC can hash them
-    for code in ("pipeline", "drift", "schemas"):
-        (work / code).symlink_to(ROOT / code, target_is_directory=True)
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    _fresh_clone(work)
+    params = yaml.safe_load((work / "params.yaml").read_text())
     (work / "params.yaml").write_text(yaml.safe_dump(_tiny(params), sort_keys=False))
-    env = dict(os.environ)
+    os.utime(work / "pyproject.toml", (0, 0))
+    venv = Path(sys.prefix)
+    assert (venv / ".installed").exists() or (venv / "bin" / "dvc").exists()
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
     env.update(
-        PATH=f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}",
+        PATH=_plain_path(),
         DVC_NO_ANALYTICS="1",
         DRIFT_NO_PROGRESS="1",
         MPLBACKEND="Agg",
         OMP_NUM_THREADS="1",
     )
-    dvc = [sys.executable, "-m", "dvc"]
-    subprocess.run([*dvc, "init", "--no-scm", "-q"], cwd=work, env=env, check=True)
-    subprocess.run(
-        [*dvc, "config", "core.site_cache_dir", str(tmp_path / "site")],
-        cwd=work, env=env, check=True,
-    )  # fmt: skip
-    res = subprocess.run(
-        [*dvc, "repro"], cwd=work, env=env, capture_output=True, text=True, timeout=900
-    )
+    # the committed .dvc/config keeps DVC's site cache inside the clone
+    assert "site_cache_dir" in (work / ".dvc" / "config").read_text()
+    make = ["make", "--no-print-directory", "repro", f"VENV={venv}"]
+    res = subprocess.run(make, cwd=work, env=env, capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
+    assert "Running stage 'simulate'" in res.stdout
 
     results = json.loads((work / "reports" / "results.json").read_text())
     text = json.dumps(results)
@@ -72,11 +102,9 @@ def test_dvc_repro_runs_the_whole_chain(tmp_path: Path) -> None:
     ch = json.loads((work / "reports" / "challenge" / "challenge.json").read_text())
     assert ch["subset_size"] > 0
     _labels_pass_design_sanity(work)
-    # a second repro has nothing to do
-    again = subprocess.run(
-        [*dvc, "repro"], cwd=work, env=env, capture_output=True, text=True, timeout=300
-    )
-    assert again.returncode == 0
+    # a second `make repro` has nothing to do
+    again = subprocess.run(make, cwd=work, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
     assert "Running stage" not in again.stdout
 
 
