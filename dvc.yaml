@@ -178,7 +178,7 @@ stages:
   eval:
     matrix:
       run: [drift, bc, cvae, s2tnet, dtg, drift_no_gnn, drift_no_gtgru, drift_no_attention]
-      split: [test, challenge]
+      split: [test, challenge, train]
     cmd: >-
       drift eval runs/${item.run} dataset --split ${item.split}
       --out runs/${item.run}/eval_${item.split}/metrics.json --params params.yaml
@@ -199,6 +199,29 @@ stages:
       - runs/${item.run}/eval_${item.split}/metrics.json:
           cache: false
 
+  # the DRIFT checkpoint planned with every sample's cloud swapped for another anchor's
+  eval-scene-shuffled:
+    foreach: [test, challenge]
+    do:
+      cmd: >-
+        drift eval runs/drift dataset --split ${item} --shuffle-scenes
+        --out runs/drift_scene_shuffled/eval_${item}/metrics.json --params params.yaml
+      deps:
+        - runs/drift/model.pt
+        - runs/drift/config.json
+        - runs/drift/stats.json
+        - dataset/${item}
+        - drift/evaluate.py
+        - drift/metrics.py
+      params:
+        - eval
+        - metrics
+      outs:
+        - runs/drift_scene_shuffled/eval_${item}/per_sample.parquet
+        - runs/drift_scene_shuffled/eval_${item}/trajectories.png
+      metrics:
+        - runs/drift_scene_shuffled/eval_${item}/metrics.json:
+            cache: false
   report:
     cmd: drift report runs --out reports --dataset dataset --params params.yaml
     deps:
@@ -210,48 +233,60 @@ stages:
       - runs/drift/eval_test/per_sample.parquet
       - runs/drift/eval_challenge/metrics.json
       - runs/drift/eval_challenge/per_sample.parquet
+      - runs/drift/eval_train/metrics.json
       - runs/bc/model.pt
       - runs/bc/config.json
       - runs/bc/eval_test/metrics.json
       - runs/bc/eval_test/per_sample.parquet
       - runs/bc/eval_challenge/metrics.json
       - runs/bc/eval_challenge/per_sample.parquet
+      - runs/bc/eval_train/metrics.json
       - runs/cvae/model.pt
       - runs/cvae/config.json
       - runs/cvae/eval_test/metrics.json
       - runs/cvae/eval_test/per_sample.parquet
       - runs/cvae/eval_challenge/metrics.json
       - runs/cvae/eval_challenge/per_sample.parquet
+      - runs/cvae/eval_train/metrics.json
       - runs/s2tnet/model.pt
       - runs/s2tnet/config.json
       - runs/s2tnet/eval_test/metrics.json
       - runs/s2tnet/eval_test/per_sample.parquet
       - runs/s2tnet/eval_challenge/metrics.json
       - runs/s2tnet/eval_challenge/per_sample.parquet
+      - runs/s2tnet/eval_train/metrics.json
       - runs/dtg/model.pt
       - runs/dtg/config.json
       - runs/dtg/eval_test/metrics.json
       - runs/dtg/eval_test/per_sample.parquet
       - runs/dtg/eval_challenge/metrics.json
       - runs/dtg/eval_challenge/per_sample.parquet
+      - runs/dtg/eval_train/metrics.json
       - runs/drift_no_gnn/model.pt
       - runs/drift_no_gnn/config.json
       - runs/drift_no_gnn/eval_test/metrics.json
       - runs/drift_no_gnn/eval_test/per_sample.parquet
       - runs/drift_no_gnn/eval_challenge/metrics.json
       - runs/drift_no_gnn/eval_challenge/per_sample.parquet
+      - runs/drift_no_gnn/eval_train/metrics.json
       - runs/drift_no_gtgru/model.pt
       - runs/drift_no_gtgru/config.json
       - runs/drift_no_gtgru/eval_test/metrics.json
       - runs/drift_no_gtgru/eval_test/per_sample.parquet
       - runs/drift_no_gtgru/eval_challenge/metrics.json
       - runs/drift_no_gtgru/eval_challenge/per_sample.parquet
+      - runs/drift_no_gtgru/eval_train/metrics.json
       - runs/drift_no_attention/model.pt
       - runs/drift_no_attention/config.json
       - runs/drift_no_attention/eval_test/metrics.json
       - runs/drift_no_attention/eval_test/per_sample.parquet
       - runs/drift_no_attention/eval_challenge/metrics.json
       - runs/drift_no_attention/eval_challenge/per_sample.parquet
+      - runs/drift_no_attention/eval_train/metrics.json
+      - runs/drift_scene_shuffled/eval_test/metrics.json
+      - runs/drift_scene_shuffled/eval_test/per_sample.parquet
+      - runs/drift_scene_shuffled/eval_challenge/metrics.json
+      - runs/drift_scene_shuffled/eval_challenge/per_sample.parquet
     params:
       - report
     outs:

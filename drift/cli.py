@@ -154,12 +154,20 @@ def eval_cmd(
     steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
     seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
     device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
+    shuffle_scenes: bool = typer.Option(
+        False,
+        "--shuffle-scenes",
+        help="Plan every sample with another anchor's cloud (scored against its own): "
+        "how much of the score comes from reading the scene.",
+    ),
     params: Path = PARAMS_OPT,
 ) -> None:
     """Score a checkpoint on a split; prints the metrics as JSON on stdout."""
     from drift.evaluate import evaluate
 
     cfg = _sampler_config("eval", params, sampler, steps, seed, device)
+    if shuffle_scenes:
+        cfg.shuffle_scenes = True
     result = evaluate(ckpt, shards, split.value, out, cfg, _metrics_cfg(params))
     typer.echo(json.dumps(result, sort_keys=True))
 

@@ -3,6 +3,22 @@
 Writes ``metrics.json`` (at ``--out``) and, beside it, ``per_sample.parquet`` and
 ``trajectories.png`` (predicted vs GT over the LiDAR bird's-eye view, paper Fig. 3 style).
 Use one folder per split so the per-sample files do not overwrite each other.
+
+Besides Table I's numbers, ``metrics.json`` holds the diagnostics that tell whether a
+planner uses the scene at all:
+
+- ``PCR_line_hits`` / ``PCR_line_clear``: its PCR where the straight line to the goal
+  collides, and where it does not (:func:`drift.metrics.against_straight_line`);
+- ``encoder_visibility``: the share of line-hit samples whose first hit (the first point
+  of the densified straight line within the collision radius of an obstacle point) lies
+  within ``visibility_radius_m`` of one of the encoder's nodes; a planner cannot steer
+  around an obstacle its encoder never shows it;
+- ``plan_spread_m``: the mean distance between two plans of the same sample under two
+  sampler seeds, over the first ``spread_samples`` rows (0 for a deterministic planner,
+  and for a diffusion planner whose denoiser ignores x_t);
+- with ``--shuffle-scenes``, every sample's cloud is swapped for another anchor's before
+  planning, while the metrics still score against the sample's own obstacles: a planner
+  that reads the scene gets worse, one that follows the goal alone does not.
 """
 
 from __future__ import annotations
@@ -15,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pyarrow as pa
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Subset
 
 from drift import metrics as M
 from drift.data import DataConfig, ShardDataset, batch_to, collate_with_ids
@@ -44,6 +60,12 @@ class EvalConfig:
         device: ``cpu``, ``cuda`` or ``auto``.
         threads: torch intra-op threads on CPU (0 keeps torch's default); latency is
             reported with this count.
+        spread_samples: rows re-planned with a second seed for ``plan_spread_m`` (0: off).
+        train_max_samples: on the train split, score this many rows spread evenly over it
+            (train is scored to tell memorising from not seeing; None: all rows).
+        visibility_radius_m: a line's first hit is "seen" when an encoder node lies this
+            close (xy).
+        shuffle_scenes: swap every sample's cloud for another anchor's (seeded).
     """
 
     sampler: str = "ddim"
@@ -54,6 +76,10 @@ class EvalConfig:
     plot_samples: int = 12
     device: str = "auto"
     threads: int = 1
+    spread_samples: int = 128
+    train_max_samples: int | None = 512
+    visibility_radius_m: float = 0.5
+    shuffle_scenes: bool = False
 
 
 def data_config_for(meta: dict[str, Any], mcfg: M.MetricsConfig) -> DataConfig:
@@ -69,31 +95,95 @@ def data_config_for(meta: dict[str, Any], mcfg: M.MetricsConfig) -> DataConfig:
     )
 
 
+class SceneShuffled(Dataset[dict[str, Any]]):
+    """``ds`` with every row's cloud (points, frames, obstacles) taken from another anchor.
+
+    Rows of one anchor share a cloud (they differ by goal), so the swap is a seeded
+    derangement of the anchors: each anchor gets the cloud of the next one in a random
+    cyclic order, never its own. The row's own obstacles stay under ``own_obstacles``,
+    which is what the metrics score against.
+    """
+
+    def __init__(self, ds: ShardDataset, seed: int) -> None:
+        self.ds = ds
+        ids = ds.sample_ids()
+        keys = [sid.rsplit(":", 1)[0] for sid in ids]
+        first: dict[str, int] = {}
+        for i, k in enumerate(keys):
+            first.setdefault(k, i)
+        anchors = sorted(first)
+        order = [anchors[i] for i in np.random.default_rng(seed).permutation(len(anchors))]
+        donor_of = {a: order[(j + 1) % len(order)] for j, a in enumerate(order)}
+        self.donor = np.array([first[donor_of[k]] for k in keys], dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        row = dict(self.ds[i])
+        donor = self.ds[int(self.donor[i])]
+        row["own_obstacles"] = row["obstacles"]
+        for key in ("points", "points_frame", "obstacles"):
+            row[key] = donor[key]
+        return row
+
+
+def _collate_eval(
+    rows: list[dict[str, Any]],
+) -> tuple[Batch, list[str], list[np.ndarray]]:
+    batch, ids = collate_with_ids(rows)
+    own = [np.asarray(r.get("own_obstacles", r["obstacles"])) for r in rows]
+    return batch, ids, own
+
+
+def _node_xy(planner: Planner, batch: Batch) -> list[np.ndarray] | None:
+    """Each sample's encoder node positions (xy), or None for a planner without nodes."""
+    encode = getattr(planner, "encode", None)
+    if not callable(encode):
+        return None
+    enc = encode(batch)
+    node_xyz = getattr(enc, "node_xyz", None)
+    node_mask = getattr(enc, "node_mask", None)
+    if node_xyz is None or node_mask is None:
+        return None
+    xyz, mask = node_xyz.cpu().numpy(), node_mask.cpu().numpy()
+    return [x[m, :2] for x, m in zip(xyz, mask, strict=True)]
+
+
 @torch.no_grad()
 def predict(
     planner: Planner,
     ds: Dataset[dict[str, Any]],
     cfg: EvalConfig,
     device: torch.device,
+    *,
+    seed: int | None = None,
+    nodes: bool = False,
 ) -> dict[str, Any]:
-    """Plans for every row of ``ds``; returns predictions, GT, goals, obstacles, clouds, ids."""
-    loader: DataLoader[Any] = DataLoader(ds, batch_size=cfg.batch_size, collate_fn=collate_with_ids)
-    gen = torch.Generator(device=device).manual_seed(cfg.seed)
-    out: dict[str, list[Any]] = {k: [] for k in ("pred", "gt", "goal", "ids", "obst", "points")}
-    for batch, ids in loader:
+    """Plans for every row of ``ds``; returns predictions, GT, goals, obstacles, clouds, ids.
+
+    ``obst`` holds each row's own obstacle points (what it is scored against, also under
+    :class:`SceneShuffled`); with ``nodes`` the encoder's node positions come back too.
+    """
+    loader: DataLoader[Any] = DataLoader(ds, batch_size=cfg.batch_size, collate_fn=_collate_eval)
+    gen = torch.Generator(device=device).manual_seed(cfg.seed if seed is None else seed)
+    out: dict[str, list[Any]] = {
+        k: [] for k in ("pred", "gt", "goal", "ids", "obst", "points", "nodes")
+    }
+    for batch, ids, own in loader:
         b = batch_to(batch, device)
         pred = planner.sample(b, sampler=cfg.sampler, steps=cfg.steps, generator=gen)
         out["pred"].append(pred.cpu().numpy())
         out["gt"].append(batch["traj"].numpy())
         out["goal"].append(batch["goal"].numpy())
         out["ids"].extend(ids)
-        for key, src, mask in (
-            ("obst", "obstacles", "obstacles_mask"),
-            ("points", "points", "points_mask"),
-        ):
-            out[key].extend(
-                o[m] for o, m in zip(batch[src].numpy(), batch[mask].numpy(), strict=True)
-            )
+        out["obst"].extend(own)
+        out["points"].extend(
+            p[m] for p, m in zip(batch["points"].numpy(), batch["points_mask"].numpy(), strict=True)
+        )
+        if nodes:
+            xy = _node_xy(planner, b)
+            out["nodes"].extend(xy if xy is not None else [None] * len(ids))
     return {
         "pred": np.concatenate(out["pred"]),
         "gt": np.concatenate(out["gt"]),
@@ -101,7 +191,55 @@ def predict(
         "ids": out["ids"],
         "obst": out["obst"],
         "points": out["points"],
+        "nodes": out["nodes"] if nodes else None,
     }
+
+
+def first_line_hits(
+    goal: np.ndarray, obstacles: list[np.ndarray], mcfg: M.MetricsConfig, m: int
+) -> list[np.ndarray | None]:
+    """Per sample, the first point of the densified straight line (origin → goal) that
+    lies within the collision radius of an obstacle point, or None where the line is clear."""
+    from scipy.spatial import cKDTree
+
+    lines = M.with_origin(M.straight_line(goal, m))
+    out: list[np.ndarray | None] = []
+    for line, obst in zip(lines, obstacles, strict=True):
+        pts = np.asarray(obst).reshape(-1, 3)[:, :2]
+        if len(pts) == 0:
+            out.append(None)
+            continue
+        dense = M.densify(line, mcfg.densify_m)
+        d, _ = cKDTree(pts).query(dense, k=1, distance_upper_bound=mcfg.collision_radius)
+        hit = np.flatnonzero(d < mcfg.collision_radius)
+        out.append(dense[hit[0]] if len(hit) else None)
+    return out
+
+
+def encoder_visibility(
+    hits: list[np.ndarray | None], nodes: list[np.ndarray | None] | None, radius: float
+) -> float | None:
+    """% of line-hit samples whose first hit lies within ``radius`` (xy) of a node."""
+    if nodes is None:
+        return None
+    seen = [
+        bool(n is not None and len(n) and np.min(np.linalg.norm(n - h, axis=1)) <= radius)
+        for h, n in zip(hits, nodes, strict=True)
+        if h is not None
+    ]
+    return float(100.0 * np.mean(seen)) if seen else None
+
+
+def plan_spread(
+    planner: Planner, ds: Dataset[dict[str, Any]], first: np.ndarray, cfg: EvalConfig, dev: Any
+) -> float | None:
+    """Mean waypoint distance between ``first`` (plans of the first rows) and a re-plan of
+    the same rows with seed + 1."""
+    k = min(cfg.spread_samples, len(first))
+    if k <= 0:
+        return None
+    again = predict(planner, Subset(ds, range(k)), cfg, dev, seed=cfg.seed + 1)["pred"]
+    return float(np.linalg.norm(again - first[:k], axis=-1).mean())
 
 
 def measure_latency(
@@ -117,6 +255,19 @@ def measure_latency(
             torch.cuda.synchronize()
 
     return M.latency(plan, runs=runs)
+
+
+def frame_axes(ax: Any, *paths: np.ndarray, pad_m: float = 1.5, min_half_m: float = 3.0) -> float:
+    """Square, equal-axis limits around the origin and every given (…, 2) array of points,
+    so plans that go backward or sideways stay in view; returns the half-width (m)."""
+    xy = np.concatenate([np.zeros((1, 2))] + [np.asarray(p).reshape(-1, 2) for p in paths])
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    centre = (lo + hi) / 2
+    half = max(min_half_m, float((hi - lo).max()) / 2 + pad_m)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal")
+    return half
 
 
 def plot_grid(res: dict[str, Any], path: Path, n: int, title: str) -> None:
@@ -137,7 +288,6 @@ def plot_grid(res: dict[str, Any], path: Path, n: int, title: str) -> None:
     for i, ax in enumerate(axes.ravel()[:n]):
         pts, obst = res["points"][i], res["obst"][i]
         gt, pred, goal = res["gt"][i], res["pred"][i], res["goal"][i]
-        span = max(4.0, float(np.abs(np.concatenate([gt, pred])).max()) + 2.0)
         ax.scatter(pts[:, 0], pts[:, 1], s=0.3, c="#bbbbbb", linewidths=0)
         ax.scatter(obst[:, 0], obst[:, 1], s=0.6, c="#444444", linewidths=0)
         ax.plot(*np.vstack([[0, 0], gt]).T, color="#999999", lw=3, alpha=0.7, label="GT")
@@ -145,9 +295,7 @@ def plot_grid(res: dict[str, Any], path: Path, n: int, title: str) -> None:
             *np.vstack([[0, 0], pred]).T, color="#5b2a86", lw=1.5, marker=".", ms=3, label="plan"
         )
         ax.plot(goal[0], goal[1], "*", color="#d62728", ms=8)
-        ax.set_xlim(-2.0, span)
-        ax.set_ylim(-span / 2 - 1, span / 2 + 1)
-        ax.set_aspect("equal")
+        frame_axes(ax, gt, pred, goal)
         ax.set_title(res["ids"][i], fontsize=7)
         ax.tick_params(labelsize=6)
     axes[0, 0].legend(fontsize=6, loc="upper left")
@@ -168,16 +316,28 @@ def evaluate(
     if cfg.threads > 0 and device.type == "cpu":
         torch.set_num_threads(cfg.threads)
     planner, meta = planner_from_checkpoint(ckpt, device)
-    ds = ShardDataset(shards, split, data_config_for(meta, mcfg))
-    res = predict(planner, ds, cfg, device)
+    full = ShardDataset(shards, split, data_config_for(meta, mcfg))
+    ds: Dataset[dict[str, Any]] = SceneShuffled(full, cfg.seed) if cfg.shuffle_scenes else full
+    cap = cfg.train_max_samples if split == "train" else None
+    if cap is not None and len(full) > cap:
+        keep = sorted({int(i) for i in np.linspace(0, len(full) - 1, cap).round()})
+        ds = Subset(ds, keep)
+    res = predict(planner, ds, cfg, device, nodes=True)
     values = M.per_sample(res["pred"], res["gt"], res["goal"], res["obst"], mcfg)
     summary = M.summarize(values, mcfg)
+    horizon = res["gt"].shape[1]
     summary.update(
-        M.against_straight_line(
-            values["collided"], res["goal"], res["obst"], mcfg, res["gt"].shape[1]
-        )
+        M.against_straight_line(values["collided"], res["goal"], res["obst"], mcfg, horizon)
     )
-    first, _ = collate_with_ids([ds[0]])
+    hits = first_line_hits(res["goal"], res["obst"], mcfg, horizon)
+    summary["encoder_visibility"] = encoder_visibility(hits, res["nodes"], cfg.visibility_radius_m)
+    summary["line_hit_samples"] = int(sum(h is not None for h in hits))
+    summary["plan_spread_m"] = plan_spread(planner, ds, res["pred"], cfg, device)
+    summary["spread_samples"] = min(cfg.spread_samples, len(res["pred"]))
+    summary["scene_shuffled"] = bool(cfg.shuffle_scenes)
+    if cfg.shuffle_scenes:
+        summary["variant"] = "scene_shuffled"
+    first, _ = collate_with_ids([full[0]])
     lat = measure_latency(
         planner, batch_to(first, device), cfg.sampler, cfg.steps, cfg.latency_runs, cfg.seed
     )
@@ -212,11 +372,14 @@ def evaluate(
             "success": pa.array(values["success"]),
             "jerk": pa.array(values["jerk"].astype(np.float32)),
             "lf": pa.array(values["lf"].astype(np.float32)),
+            "line_hits": pa.array([h is not None for h in hits]),
         }
     )
     write_table(out.parent / PER_SAMPLE_FILE, table)
+    variant = " (scenes shuffled)" if cfg.shuffle_scenes else ""
     title = (
-        f"{meta.get('model')}{'-' + str(meta['ablate']) if meta.get('ablate') else ''} on {split}: "
+        f"{meta.get('model')}{'-' + str(meta['ablate']) if meta.get('ablate') else ''}{variant}"
+        f" on {split}: "
         f"FDE {summary['FDE']:.3f} m, ISR {summary['ISR']:.1f} %, PCR {summary['PCR']:.1f} %"
     )
     plot_grid(res, out.parent / PLOT_FILE, cfg.plot_samples, title)

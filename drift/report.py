@@ -46,6 +46,8 @@ if TYPE_CHECKING:
     from collections.abc import Sequence
 
 SPLITS = ("test", "challenge")
+#: splits read for the diagnostics table only (train: memorising vs not seeing)
+DIAGNOSTIC_SPLITS = ("train",)
 README_START = "<!-- results:start -->"
 README_END = "<!-- results:end -->"
 #: Keys every metrics.json must hold for a table row.
@@ -60,11 +62,14 @@ class Method:
     model: str
     ablate: str | None
     label: str
+    #: an evaluation variant of the same checkpoint (``scene_shuffled``), not a new model
+    variant: str | None = None
 
     @property
     def slug(self) -> str:
-        """A file- and column-safe key, e.g. ``drift_wo_gnn``."""
-        return self.model if self.ablate is None else f"{self.model}_wo_{self.ablate}"
+        """A file- and column-safe key, e.g. ``drift_wo_gnn``, ``drift_scene_shuffled``."""
+        base = self.model if self.ablate is None else f"{self.model}_wo_{self.ablate}"
+        return base if self.variant is None else f"{base}_{self.variant}"
 
 
 #: The paper's row order (Table I): baselines, then DRIFT and its ablations.
@@ -77,6 +82,9 @@ METHODS: tuple[Method, ...] = (
     Method("drift", "gnn", "DRIFT w/o GNN"),
     Method("drift", "gtgru", "DRIFT w/o GTGRU (U-Net)"),
     Method("drift", "attention", "DRIFT w/o attention"),
+    # the DRIFT checkpoint with every sample's cloud swapped for another anchor's: how
+    # much of DRIFT's score comes from reading the scene (`drift eval --shuffle-scenes`)
+    Method("drift", None, "DRIFT, scenes shuffled", "scene_shuffled"),
 )
 
 
@@ -116,14 +124,15 @@ class RunResult:
         return self.eval_dir / "per_sample.parquet"
 
 
-def method_for(model: str, ablate: str | None) -> Method:
-    """The Table I row of ``model``/``ablate`` (an unknown pair gets its own label)."""
+def method_for(model: str, ablate: str | None, variant: str | None = None) -> Method:
+    """The Table I row of ``model``/``ablate``/``variant`` (an unknown one gets its own label)."""
     ablate = ablate or None
+    variant = variant or None
     for m in METHODS:
-        if m.model == model and m.ablate == ablate:
+        if m.model == model and m.ablate == ablate and m.variant == variant:
             return m
     label = model if ablate is None else f"{model} w/o {ablate}"
-    return Method(model, ablate, label)
+    return Method(model, ablate, label if variant is None else f"{label}, {variant}", variant)
 
 
 def _read_metrics(path: Path) -> dict[str, Any]:
@@ -159,7 +168,7 @@ def collect_runs(runs_dir: Path) -> list[RunResult]:
         )
     results: list[RunResult] = []
     seen: dict[tuple[str, str], Path] = {}
-    for split in SPLITS:
+    for split in (*SPLITS, *DIAGNOSTIC_SPLITS):
         for path in sorted(runs_dir.glob(f"*/eval_{split}/metrics.json")):
             metrics = _read_metrics(path)
             if metrics["split"] != split:
@@ -167,7 +176,9 @@ def collect_runs(runs_dir: Path) -> list[RunResult]:
                     f"{path}: says split '{metrics['split']}' but lies in eval_{split}/; "
                     "re-run `drift eval` with the matching --split and --out"
                 )
-            method = method_for(str(metrics["model"]), metrics.get("ablate"))
+            method = method_for(
+                str(metrics["model"]), metrics.get("ablate"), metrics.get("variant")
+            )
             key = (method.slug, split)
             if key in seen:
                 raise ValidationError(
@@ -202,6 +213,19 @@ COLUMNS: tuple[tuple[str, str, int, str], ...] = (
     ("FDE (m) ↓", "FDE", 3, "min"),
     ("Jerk (m/s³) ↓", "Jerk", 2, "min"),
     ("Latency (s) ↓", "latency_s", 3, "min"),
+    ("PCR line hits (%) ↓", "PCR_line_hits", 1, "min"),
+    ("PCR line clear (%) ↓", "PCR_line_clear", 1, "min"),
+)
+
+#: (header, split, metrics key, digits) of the diagnostics table: does a row use the scene?
+DIAGNOSTICS: tuple[tuple[str, str, str, int], ...] = (
+    ("encoder visibility, test (%)", "test", "encoder_visibility", 1),
+    ("plan spread, test (m)", "test", "plan_spread_m", 3),
+    ("PCR line hits, test (%)", "test", "PCR_line_hits", 1),
+    ("ISR, train (%)", "train", "ISR", 2),
+    ("PCR, train (%)", "train", "PCR", 2),
+    ("PCR line hits, train (%)", "train", "PCR_line_hits", 1),
+    ("FDE, train (m)", "train", "FDE", 3),
 )
 
 
@@ -289,23 +313,61 @@ def render_table(rows: Sequence[RunResult], split: str) -> str:
     out.append("| " + " | ".join(headers) + " |")
     out.append("|" + "---|" + "---:|" * len(COLUMNS) + "---|")
     out.extend("| " + " | ".join(line) + " |" for line in cells)
-    missing = [m.label for m in METHODS if m.slug not in {r.method.slug for r in rows}]
+    # variants (the shuffled-scene row) are diagnostics: not listed when absent
+    missing = [
+        m.label
+        for m in METHODS
+        if m.variant is None and m.slug not in {r.method.slug for r in rows}
+    ]
     if missing:
         out.extend(["", f"Not evaluated on this split: {', '.join(missing)}."])
     return "\n".join(out) + "\n"
 
 
+def render_diagnostics(results: Sequence[RunResult]) -> str:
+    """Whether each row uses the scene: encoder visibility, plan spread, and train beside
+    test (a row that fits train and not test memorises; one that fails both does not see)."""
+    by: dict[tuple[str, str], dict[str, Any]] = {
+        (r.method.slug, r.split): r.metrics for r in results
+    }
+    rows = ordered(results, "test") or ordered(results, "train")
+    if not rows:
+        return ""
+    line_pcr = next((r.metrics.get("line_PCR") for r in rows if r.metrics.get("line_PCR")), None)
+    out = ["### Diagnostics: does a planner use the scene?", ""]
+    out.append("| Method | " + " | ".join(h for h, _, _, _ in DIAGNOSTICS) + " |")
+    out.append("|---|" + "---:|" * len(DIAGNOSTICS))
+    for r in rows:
+        cells = [
+            _fmt(by.get((r.method.slug, split), {}).get(key), d) for _, split, key, d in DIAGNOSTICS
+        ]
+        out.append(f"| {r.method.label} | " + " | ".join(cells) + " |")
+    note = (
+        "Encoder visibility: share of the test samples whose straight line to the goal "
+        "collides and whose first hit lies within 0.5 m of an encoder node. Plan spread: "
+        "mean distance between two plans of a sample under two sampler seeds. Train: a "
+        "fixed subset of the train split (`eval.train_max_samples`)."
+    )
+    if line_pcr is not None:
+        note += f" The straight line itself collides in {float(line_pcr):.1f} % of test samples."
+    return "\n".join([*out, "", note]) + "\n"
+
+
 def render_markdown(results: Sequence[RunResult]) -> str:
-    """Both tables plus the legend, as pasted into results.md and README.md."""
+    """Both tables, the diagnostics and the legend, as pasted into results.md and README.md."""
     parts = [render_table(ordered(results, split), split) for split in SPLITS]
+    diag = render_diagnostics(results)
+    if diag:
+        parts.append(diag)
     legend = (
         "ISR: collision-free and FDE below `metrics.success_fde_m` (default 0.5 m); "
         "PCR: path within the collision radius of an obstacle point; "
         "LF: 100 · predicted / ground-truth length (origin included); "
         "FDE: final waypoint to the local goal; Jerk: mean ‖Δ³w‖/dt³ with the origin "
         "prepended; Latency: median wall-clock of one batch-1 plan (encoder and every "
-        "sampler step). Generated by `drift report` from `runs/*/eval_*/metrics.json`; "
-        "do not edit by hand."
+        "sampler step); PCR line hits / line clear: PCR on the samples where the straight "
+        "line to the goal collides / does not. Generated by `drift report` from "
+        "`runs/*/eval_*/metrics.json`; do not edit by hand."
     )
     return "\n".join(parts) + "\n" + legend + "\n"
 
@@ -313,7 +375,7 @@ def render_markdown(results: Sequence[RunResult]) -> str:
 def results_json(results: Sequence[RunResult]) -> dict[str, Any]:
     """``{split: {slug: {label, run, metric...}}}`` in table order."""
     out: dict[str, Any] = {}
-    for split in SPLITS:
+    for split in (*SPLITS, *DIAGNOSTIC_SPLITS):
         rows: dict[str, Any] = {}
         for r in ordered(results, split):
             entry = {"label": r.method.label, "run": r.run_dir.name}
@@ -538,7 +600,8 @@ def write_trajectory_grid(
 
     runs: dict[str, RunResult] = {}
     for r in ordered(results, cfg.grid_split) or ordered(results, SPLITS[0]):
-        runs.setdefault(r.method.slug, r)
+        if r.method.variant is None:  # a variant re-scores a checkpoint already drawn
+            runs.setdefault(r.method.slug, r)
     if not runs:
         return None
     mcfg = MetricsConfig()
@@ -578,14 +641,18 @@ def _plot_grid(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from drift.evaluate import frame_axes
+
     n_r, n_c = len(rows), len(columns)
     fig, axes = plt.subplots(n_r, n_c, figsize=(2.6 * n_c, 2.6 * n_r), squeeze=False)
     for i, row in enumerate(rows):
         pts, gt, goal = row["points"], row["traj"], row["goal"]
         # one extent per row, so the methods are compared at the same scale
-        every = np.concatenate([gt, *(pred[i] for _, pred in columns)])
-        span = max(4.0, float(np.abs(every).max()) + 2.0)
-        near = (np.abs(pts[:, 0]) < span + 2) & (np.abs(pts[:, 1]) < span)
+        every = np.concatenate([gt, goal[None], *(pred[i] for _, pred in columns)])
+        lo, hi = np.minimum(every.min(axis=0), 0.0), np.maximum(every.max(axis=0), 0.0)
+        half = max(3.0, float((hi - lo).max()) / 2 + 1.5)
+        centre = (lo + hi) / 2
+        near = np.all(np.abs(pts[:, :2] - centre) < half, axis=1)
         for j, (label, pred) in enumerate(columns):
             ax = axes[i, j]
             plan = pred[i]
@@ -593,9 +660,8 @@ def _plot_grid(
             ax.plot(*np.vstack([[0, 0], gt]).T, color="#aaaaaa", lw=3, alpha=0.8)
             ax.plot(*np.vstack([[0, 0], plan]).T, color="#2b1d4e", lw=1.3, marker=".", ms=2.5)
             ax.plot(goal[0], goal[1], "*", color="#d62728", ms=7)
-            ax.set_xlim(-2.0, span)
-            ax.set_ylim(-span / 2 - 1, span / 2 + 1)
-            ax.set_aspect("equal")
+            # one square frame per row around the origin, GT, goal and every plan
+            frame_axes(ax, every, pad_m=1.5)
             ax.tick_params(labelsize=5)
             if i == 0:
                 ax.set_title(label, fontsize=8)

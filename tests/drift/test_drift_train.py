@@ -208,7 +208,7 @@ def test_cli_train_eval_plan(tmp_path: Path, tiny_dataset: Path, params: Path) -
     assert keys <= set(m) and m["n"] == 16 and m["split"] == "test" and m["steps"] == 2
     per = pq.read_table(out.parent / "per_sample.parquet")
     assert (
-        per.column_names == ["sample_id", "fde", "collided", "success", "jerk", "lf"]
+        per.column_names == ["sample_id", "fde", "collided", "success", "jerk", "lf", "line_hits"]
         and per.num_rows == 16
     )
     assert (out.parent / "trajectories.png").stat().st_size > 1000
