@@ -1,9 +1,14 @@
 """The spatially disjoint train/test split (DESIGN §4).
 
 Blocks are ``block_m`` squares of the bag's odom frame, keyed by
-``floor(xy / block_m)``. A block is a test block when a seeded hash of its key,
-read as a number in [0, 1), is below ``test_fraction``. The hash (blake2b) does not
-depend on the Python process, so the split is the same on every machine.
+``floor(xy / block_m)``. Each bag picks its own test blocks so that about
+``test_fraction`` of *its anchors* are test: the blocks it visits are walked in the
+order of a seeded hash of their key (read as a number in [0, 1)), and a block joins
+the test set when that brings the bag's test share closer to ``test_fraction``. So
+every bag that visits a few blocks feeds the test split in proportion to its length,
+and no single drive ends up holding most of the test places (DESIGN §9). The hash
+(blake2b) does not depend on the Python process, so the split is the same on every
+machine; whole blocks are test or train, so the split stays spatially disjoint.
 """
 
 from __future__ import annotations
@@ -55,17 +60,45 @@ class BlockSplit:
 
     @classmethod
     def for_anchors(cls, anchor_xy: np.ndarray, cfg: SplitConfig) -> BlockSplit:
-        """Hash every block the anchors visit; optionally make sure both splits occur."""
+        """Test blocks of one bag holding about ``test_fraction`` of its anchors.
+
+        Args:
+            anchor_xy: (K, 2) the bag's anchor positions in its odom frame.
+            cfg: the ``split`` section (block_m, test_fraction, seed, ensure_both).
+
+        The visited blocks are taken in hash order; a block joins the test set when
+        its anchors bring the test count closer to ``test_fraction * K`` (so one block
+        holding most of the drive is skipped for smaller ones later in the order). With
+        ``ensure_both`` and two or more visited blocks, a bag whose walk picked no test
+        block gets the one whose share is nearest the target, and a bag whose walk
+        picked every block gives back the one whose removal lands nearest it.
+        """
         keys = block_keys(anchor_xy, cfg.block_m).reshape(-1, 2)
-        visited = sorted({(int(a), int(b)) for a, b in np.unique(keys, axis=0)})
-        scores = {k: unit_hash(cfg.seed, "block", *k) for k in visited}
-        test = {k for k, v in scores.items() if v < cfg.test_fraction}
-        if cfg.ensure_both and len(visited) >= 2 and 0 < cfg.test_fraction < 1:
+        if len(keys) == 0:
+            return cls(cfg.block_m, set())
+        blocks, counts = np.unique(keys, axis=0, return_counts=True)
+        count = {(int(a), int(b)): int(c) for (a, b), c in zip(blocks, counts, strict=True)}
+        scores = {k: unit_hash(cfg.seed, "block", *k) for k in count}
+        target = cfg.test_fraction * len(keys)
+        test: set[tuple[int, int]] = set()
+        taken = 0
+        for k in sorted(count, key=lambda k: (scores[k], k)):
+            if abs(taken + count[k] - target) < abs(taken - target):
+                test.add(k)
+                taken += count[k]
+        if cfg.ensure_both and len(count) >= 2 and 0 < cfg.test_fraction < 1:
             if not test:
-                test = {min(visited, key=lambda k: scores[k])}
-            elif test == set(visited):
-                test.discard(max(visited, key=lambda k: scores[k]))
+                test = {min(count, key=lambda k: (abs(count[k] - target), scores[k], k))}
+            elif test == set(count):
+                test.discard(
+                    min(count, key=lambda k: (abs(taken - count[k] - target), -scores[k], k))
+                )
         return cls(cfg.block_m, test)
+
+    def test_share(self, anchor_xy: np.ndarray) -> float:
+        """The share of (K, 2) anchors that lie in a test block (0 for none)."""
+        flags = self.is_test(np.asarray(anchor_xy).reshape(-1, 2))
+        return float(flags.mean()) if len(flags) else 0.0
 
 
 def bag_test_set(bag_ids: Sequence[str], cfg: SplitConfig) -> set[str]:

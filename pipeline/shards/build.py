@@ -23,12 +23,13 @@ import pyarrow.parquet as pq
 
 from pipeline.atomic import atomic_dir, params_hash, sha256_file
 from pipeline.errors import InputNotFoundError, MissingDataError, PipelineError
-from pipeline.geometry.obstacles import Clearance, obstacle_mask, path_hits
+from pipeline.geometry.obstacles import Clearance, ObstacleBand, obstacle_mask, path_hits
 from pipeline.grids.occupancy_map import OccupancyMap
 from pipeline.io.extracted import SCANS, TF_STATIC, ExtractFolder
 from pipeline.labelling.clouds import iter_sample_clouds
 from pipeline.labelling.inputs import POSES, load_poses
 from pipeline.labelling.labeller import LABELS, OCCUPANCY
+from pipeline.shards.adequacy import ADEQUACY_KEY, AdequacyAccumulator
 from pipeline.shards.info import STAT_FEATURES, DatasetInfo, StatsAccumulator, save_stats
 from pipeline.shards.layout import INFO_PATH, STATS_PATH, STATS_SPLIT, TEST, TRAIN
 from pipeline.shards.writer import ShardWriter
@@ -37,6 +38,7 @@ from schemas import check_version, spec
 if TYPE_CHECKING:
     from collections.abc import Iterator
 
+    from drift.metrics import MetricsConfig
     from pipeline.mining.metrics import ChallengeThresholds
     from pipeline.shards.config import ShardConfig
 
@@ -44,7 +46,7 @@ if TYPE_CHECKING:
 _BATCH_ROWS = 128
 _MB = 1 << 20
 #: bump when sharding logic changes what it writes, so re-runs do not skip stale shards
-STAGE_VERSION = "2"
+STAGE_VERSION = "3"
 
 
 def label_bags(labels_root: Path) -> list[str]:
@@ -117,12 +119,15 @@ def bag_rows(
     thresholds: ChallengeThresholds,
     check: Clearance | None = None,
     dropped: Counter[str] | None = None,
+    adequacy: AdequacyAccumulator | None = None,
 ) -> Iterator[pa.Table]:
     """Sample rows of one bag, in order, as tables of up to ``_BATCH_ROWS`` rows.
 
     With ``check``, a label whose path (origin prepended) collides with the obstacle
     points of its own sample cloud, by the metric's test, is left out and counted per
-    split in ``dropped``: the ground truth must score PCR 0 (DESIGN §6).
+    split in ``dropped``: the ground truth must score PCR 0 (DESIGN §6). With
+    ``adequacy``, every kept sample is scored there (straight line and ground truth
+    against its cloud's obstacle points) while its cloud is in memory (DESIGN §9).
     """
     dropped = dropped if dropped is not None else Counter()
     from pipeline.mining.metrics import anchor_metrics, sample_metrics
@@ -151,6 +156,13 @@ def bag_rows(
     driven_jerk = np.asarray(
         labels.column("expert_jerk").to_numpy(zero_copy_only=False), dtype=np.float64
     )
+    if adequacy is not None:
+        stamps = np.asarray(labels.column("stamp_ns").to_numpy(zero_copy_only=False), np.int64)
+        goal_local = _fixed(labels.column("goal_local"), 2)
+        goal_far = _fixed(labels.column("goal_far"), 2)
+        astar = np.asarray(
+            labels.column("astar_length_m").to_numpy(zero_copy_only=False), dtype=np.float64
+        )
     needed = np.unique(frames)
     if (poses.row_of_scan[needed] < 0).any() or not poses.usable[poses.row_of_scan[needed]].all():
         raise MissingDataError(
@@ -158,16 +170,36 @@ def bag_rows(
             "are stale: re-run 'drift-data label --force'"
         )
     rows: list[dict[str, Any]] = []
-    mask_of: tuple[int, np.ndarray] | None = None
+    # the obstacle points of the current anchor's cloud, per band (every goal shares them)
+    obstacles: dict[ObstacleBand, np.ndarray] = {}
+    obstacles_of = -1
     shared: dict[tuple[int, bytes], dict[str, float | None]] = {}
     for i, xyz, fidx in iter_sample_clouds(folder, poses, frames, cfg.crop_radius_m, cfg.voxel_m):
+        if obstacles_of != int(frames[i, 0]):
+            obstacles.clear()
+            obstacles_of = int(frames[i, 0])
+        bands = [c.band for c in (check, adequacy) if c is not None]
+        for band in bands:
+            if band not in obstacles:
+                obstacles[band] = xyz[obstacle_mask(xyz, band)]
         if check is not None:
-            if mask_of is None or mask_of[0] != int(frames[i, 0]):
-                mask_of = (int(frames[i, 0]), xyz[obstacle_mask(xyz, check.band)][:, :2])
             path = np.vstack([np.zeros((1, 2)), traj_gt[i]])
-            if path_hits(path, mask_of[1], check.collision_radius, check.densify_m):
+            hits = obstacles[check.band][:, :2]
+            if path_hits(path, hits, check.collision_radius, check.densify_m):
                 dropped[str(split[i])] += 1
                 continue
+        if adequacy is not None:
+            adequacy.add(
+                str(split[i]),
+                bag,
+                int(stamps[i]),
+                goal_local[i],
+                traj_gt[i],
+                obstacles[adequacy.band],
+                anchor_pose=anchor_pose[i],
+                goal_far=goal_far[i],
+                astar_length_m=float(astar[i]),
+            )
         has_expert = bool(np.isfinite(expert[i]).all())
         # every goal of an anchor shares its clutter and length ratio (one A* per anchor)
         key = (int(frames[i, 0]), expert[i].tobytes())
@@ -275,9 +307,13 @@ def run_shard(
     thresholds: ChallengeThresholds,
     *,
     check: Clearance | None = None,
+    metrics: MetricsConfig | None = None,
     force: bool = False,
 ) -> tuple[DatasetInfo, bool]:
     """Build (or keep, when unchanged) the shards directory ``out``.
+
+    ``meta/stats.json`` also gets the adequacy figures of each split (DESIGN §9,
+    :mod:`pipeline.shards.adequacy`), scored with ``metrics`` (default constants if None).
 
     Returns:
         The dataset info and whether the work was skipped because nothing changed.
@@ -286,6 +322,8 @@ def run_shard(
     params: dict[str, Any] = {"shard": asdict(cfg), "challenge": asdict(thresholds)}
     if check is not None:
         params["check"] = asdict(check)
+    adequacy = AdequacyAccumulator(metrics)
+    params["adequacy_metrics"] = asdict(adequacy.metrics)
     digest = inputs_hash(bags, labels_root, extract_root, register_root, map_root, params)
     info_path = Path(out) / INFO_PATH
     if not force and info_path.is_file():
@@ -311,6 +349,7 @@ def run_shard(
                 thresholds,
                 check,
                 dropped,
+                adequacy,
             ):
                 for split, writer in writers.items():
                     part = table.filter(pa.compute.equal(table.column("split"), split))
@@ -330,7 +369,12 @@ def run_shard(
             bytes={s: w.bytes for s, w in writers.items()},
             labels_dropped={s: int(dropped.get(s, 0)) for s in (TRAIN, TEST)},
         )
-        save_stats(tmp / STATS_PATH, stats.result(), STATS_SPLIT)
+        save_stats(
+            tmp / STATS_PATH,
+            stats.result(),
+            STATS_SPLIT,
+            extra={ADEQUACY_KEY: adequacy.result((TRAIN, TEST))},
+        )
         info.save(tmp / INFO_PATH)
     return info, False
 

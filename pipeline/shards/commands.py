@@ -3,15 +3,43 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
-from pipeline.cliutil import handle_errors, info
+from pipeline.cliutil import handle_errors, info, warn
 from pipeline.config import from_section, section
 from pipeline.geometry.obstacles import Clearance
 from pipeline.mining.metrics import ChallengeThresholds
 from pipeline.shards.build import run_shard, summary
 from pipeline.shards.config import ShardConfig
+from pipeline.shards.layout import TEST, TRAIN
+
+if TYPE_CHECKING:
+    from pipeline.shards.info import DatasetInfo
+
+#: what to change when a split comes out empty (the split is made by 'drift-data label')
+EMPTY_SPLIT_FIX = {
+    TEST: (
+        "raise split.test_fraction or lower split.block_m in params.yaml (with split.by: bag, "
+        "list a bag in split.test_bags), or drive longer or more routes"
+    ),
+    TRAIN: "lower split.test_fraction or keep split.ensure_both: true in params.yaml",
+}
+
+
+def empty_split_warnings(out: Path, result: DatasetInfo) -> list[str]:
+    """One line per empty train/test split of ``result``, naming the setting to change."""
+    lines = []
+    for split in (TRAIN, TEST):
+        if result.counts.get(split, 0) == 0:
+            dropped = result.labels_dropped.get(split, 0)
+            why = f" ({dropped} label(s) left out by shard.check_labels)" if dropped else ""
+            lines.append(
+                f"{out}: the {split} split is empty{why}; {EMPTY_SPLIT_FIX[split]}, then re-run "
+                "'drift-data label' and 'drift-data shard'"
+            )
+    return lines
 
 
 def shard_cmd(
@@ -34,16 +62,32 @@ def shard_cmd(
 ) -> None:
     """Sample rows (LiDAR of the last 3 scans, velocity, goals, A* and expert trajectories,
     challenge metrics) into OUT/{train,test}/part-*.parquet with OUT/meta/info.json and
-    OUT/meta/stats.json; prints the counts as JSON on stdout.
+    OUT/meta/stats.json (with the per-split adequacy figures under "_adequacy"); prints
+    the counts as JSON on stdout and warns when a split is empty.
     """
     cfg = from_section(ShardConfig, section("shard", params), max_shard_mb=max_shard_mb)
     thresholds = from_section(ChallengeThresholds, section("challenge", params))
-    check = Clearance.from_metrics(section("metrics", params)) if cfg.check_labels else None
+    from drift.metrics import MetricsConfig
+
+    metrics_section = section("metrics", params)
+    check = Clearance.from_metrics(metrics_section) if cfg.check_labels else None
+    metrics = from_section(MetricsConfig, metrics_section)
     result, skipped = run_shard(
-        labels_root, extract, register, map_root, out, cfg, thresholds, check=check, force=force
+        labels_root,
+        extract,
+        register,
+        map_root,
+        out,
+        cfg,
+        thresholds,
+        check=check,
+        metrics=metrics,
+        force=force,
     )
     if skipped:
         info(f"{out}: inputs unchanged, kept as is (use --force to rebuild)")
+    for line in empty_split_warnings(out, result):
+        warn(line)
     typer.echo(summary(result, skipped))
 
 

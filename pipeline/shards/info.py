@@ -191,6 +191,14 @@ class FeatureStats:
         )
 
 
+def load_adequacy(path: Path) -> dict[str, Any] | None:
+    """The ``_adequacy`` record of ``meta/stats.json`` (DESIGN §9), None if it has none."""
+    from pipeline.shards.adequacy import ADEQUACY_KEY
+
+    found = _read_json(Path(path)).get(ADEQUACY_KEY)
+    return found if isinstance(found, dict) else None
+
+
 def load_stats(path: Path) -> dict[str, FeatureStats]:
     """Read ``meta/stats.json`` (unknown top-level keys starting with ``_`` are ignored)."""
     data = _read_json(Path(path))
@@ -242,13 +250,25 @@ class StatsAccumulator:
         return out
 
 
-def save_stats(path: Path, stats: dict[str, FeatureStats], split: str) -> None:
-    """Write ``meta/stats.json`` (NaN for features without values is written as null)."""
+def save_stats(
+    path: Path,
+    stats: dict[str, FeatureStats],
+    split: str,
+    *,
+    extra: dict[str, Any] | None = None,
+) -> None:
+    """Write ``meta/stats.json`` (NaN for features without values is written as null).
+
+    ``extra`` adds top-level entries whose keys start with ``_`` (e.g. ``_adequacy``),
+    which :func:`load_stats` and the normalizers skip.
+    """
+    if extra and any(not k.startswith("_") for k in extra):
+        raise ValueError(f"stats.json extra keys must start with '_': {sorted(extra)}")
 
     def clean(xs: list[float]) -> list[float | None]:
         return [None if not math.isfinite(x) else x for x in xs]
 
-    body: dict[str, Any] = {"_split": split}
+    body: dict[str, Any] = {"_split": split, **(extra or {})}
     for k, s in stats.items():
         body[k] = {
             "mean": clean(s.mean),

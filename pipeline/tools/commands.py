@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path  # noqa: TC003 (typer resolves the annotations at runtime)
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -13,9 +14,13 @@ from pipeline.cliutil import err_console, handle_errors, info, warn
 from pipeline.config import from_section, section
 from pipeline.errors import ValidationError
 from pipeline.mining.metrics import ChallengeThresholds
+from pipeline.shards.adequacy import MIN_TEST_PLACES
 from pipeline.tools.show import find_sample, render_sample
 from pipeline.tools.stats import dataset_stats, print_stats
-from pipeline.tools.validate import SplitSettings, validate_dataset
+from pipeline.tools.validate import AdequacySettings, SplitSettings, validate_dataset
+
+if TYPE_CHECKING:
+    from drift.metrics import MetricsConfig
 
 DATASET_ARG = typer.Argument(..., help="Dataset folder (meta/, train/, test/, challenge/).")
 PARAMS_OPT = typer.Option(None, "--params", help="params.yaml (default: ./params.yaml).")
@@ -35,9 +40,19 @@ def validate_cmd(
     split_by: str | None = typer.Option(
         None, "--split-by", help="block or bag (default: info.json, params split)."
     ),
+    min_test_places: int = typer.Option(
+        MIN_TEST_PLACES,
+        "--min-test-places",
+        min=0,
+        help="Fewest distinct 1 m anchor places the test split may hold (lower it only for a "
+        "small test dataset).",
+    ),
     params: Path | None = PARAMS_OPT,
 ) -> None:
-    """Check schemas, shapes, values, waypoints, the split and meta files; exit 8 on problems."""
+    """Check schemas, shapes, values, waypoints, the split and meta files, and that the test
+    split can compare planners (enough places, some samples whose straight line to the goal
+    collides); exit 8 on problems.
+    """
     th = from_section(ChallengeThresholds, section("challenge", params))
     # flags beat info.json, which beats the params' split section
     split_params = section("split", params)
@@ -47,7 +62,8 @@ def validate_cmd(
         labels=labels,
         fallback={k: split_params[k] for k in ("by", "block_m") if k in split_params},
     )
-    report = validate_dataset(dataset, th, settings)
+    bar = AdequacySettings(min_test_places=min_test_places, metrics=_metrics(params))
+    report = validate_dataset(dataset, th, settings, bar)
     for note in report.notes:
         warn(note)
     if not report.ok:
@@ -62,13 +78,29 @@ def validate_cmd(
     info(f"{dataset}: valid ({rows} rows)")
 
 
+def _metrics(params: Path | None) -> MetricsConfig:
+    from drift.metrics import MetricsConfig
+
+    return from_section(MetricsConfig, section("metrics", params))
+
+
 @handle_errors
 def stats_cmd(
     dataset: Path = DATASET_ARG,
     as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout instead of tables."),
+    labels: Path | None = typer.Option(
+        None,
+        "--labels",
+        help="labels/ root: anchor poses and A* lengths for places, goals and path lengths "
+        "(default: the shards' anchor columns, else meta/stats.json).",
+    ),
+    params: Path | None = PARAMS_OPT,
 ) -> None:
-    """Counts per split and bag, and distributions of metrics, goal distances and points."""
-    stats = dataset_stats(dataset)
+    """Counts per split and bag, distributions of metrics, goal distances and points, and
+    whether each split can compare planners (places, bags, goal bearing, path length, the
+    straight line's collision rate, the ground truth scored as a prediction).
+    """
+    stats = dataset_stats(dataset, labels=labels, metrics=_metrics(params))
     if as_json:
         typer.echo(json.dumps(stats, indent=2, sort_keys=True))
         return

@@ -3,13 +3,17 @@
 Each check adds one line per (file, problem) to a :class:`ValidationReport`; the
 command prints them and exits 8 when there is any. The checks read one shard at a
 time, so memory stays bounded by the largest shard.
+
+Beyond the data contract, a dataset must be able to compare planners (DESIGN §9): an
+empty train or test split, a test split of fewer than
+:attr:`AdequacySettings.min_test_places` places, or one without a single sample whose
+straight line to the goal collides, is a problem.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -17,9 +21,23 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from pipeline.config import from_section
-from pipeline.errors import InputNotFoundError, PipelineError
+from pipeline.errors import PipelineError
 from pipeline.mining.metrics import CRITERIA, ChallengeThresholds, Mode
-from pipeline.shards.info import STAT_FEATURES, DatasetInfo, StatsAccumulator, load_stats
+from pipeline.shards.adequacy import (
+    ADEQUACY_KEY,
+    MIN_TEST_PLACES,
+    PLACE_M,
+    AdequacyAccumulator,
+    add_table,
+    label_lookup,
+)
+from pipeline.shards.info import (
+    STAT_FEATURES,
+    DatasetInfo,
+    StatsAccumulator,
+    load_adequacy,
+    load_stats,
+)
 from pipeline.shards.layout import (
     CHALLENGE,
     INFO_PATH,
@@ -31,6 +49,11 @@ from pipeline.shards.layout import (
 from pipeline.shards.reader import table_arrays
 from pipeline.tools import dataset as ds
 from schemas import SchemaVersionError, check_version, spec
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from drift.metrics import MetricsConfig
 
 HORIZON = 16
 MAX_ARC_M = 15.0  # DESIGN §4: labels are cut at 15 m of arc
@@ -45,8 +68,18 @@ GOAL_ATOL_M = 1e-3
 STATS_RTOL = 1e-4
 STATS_ATOL = 1e-5
 MAX_ROWS_LISTED = 5
-LABELS_FILE = "labels.parquet"  # written by 'drift-data label' per bag
 NO_BLOCK = -1
+#: a note when one bag holds more than this share of the test places (DESIGN §9)
+MAX_BAG_SHARE = 0.6
+#: what to change when the test split is too small to rank planners
+MORE_PLACES = (
+    "drive longer or more routes, lower split.block_m (more, smaller test blocks), or add worlds"
+)
+EMPTY_FIX = {
+    "test": "raise split.test_fraction or lower split.block_m (with split.by: bag, list "
+    "split.test_bags)",
+    "train": "lower split.test_fraction or set split.ensure_both: true",
+}
 
 # Fixed-size float list columns and their lengths.
 FIXED_LISTS: dict[str, int] = {
@@ -99,12 +132,39 @@ class SplitSettings:
     fallback: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class AdequacySettings:
+    """The bar a dataset must clear to compare planners (DESIGN §9).
+
+    Attributes:
+        min_test_places: fewest distinct places (1 m cells of the anchor position, per
+            bag) the test split may hold (``--min-test-places``; default 100). Lower
+            it only for a small test dataset.
+        min_test_line_hits: fewest test samples whose straight line to ``goal_local``
+            collides (the §6 test); without any, avoidance cannot show.
+        metrics: the metric constants the collisions are scored by (params ``metrics``).
+    """
+
+    min_test_places: int = MIN_TEST_PLACES
+    min_test_line_hits: int = 1
+    metrics: MetricsConfig | None = None
+
+
 class _Validator:
-    def __init__(self, root: Path, thresholds: ChallengeThresholds, split: SplitSettings) -> None:
+    def __init__(
+        self,
+        root: Path,
+        thresholds: ChallengeThresholds,
+        split: SplitSettings,
+        adequacy: AdequacySettings,
+    ) -> None:
         self.root = root
         self.th = thresholds
         self.split = split
-        self.label_poses = _label_poses(split.labels) if split.labels is not None else None
+        self.bar = adequacy
+        self.label_poses = label_lookup(split.labels) if split.labels is not None else None
+        self.adequacy = AdequacyAccumulator(adequacy.metrics)
+        self.test_posed = True
         self.report = ValidationReport()
         self.schema = spec(ds.SAMPLES).schema
         self.stats = StatsAccumulator(STAT_FEATURES)
@@ -272,7 +332,7 @@ class _Validator:
             return np.stack([ds.float_column(table, c) for c in ds.ANCHOR_COLUMNS], axis=1)
         if self.label_poses is None:
             return None
-        ids, poses = self.label_poses
+        ids, poses, _ = self.label_poses
         sid = np.asarray(table.column("sample_id").to_pylist(), dtype=str)
         at = np.clip(np.searchsorted(ids, sid), 0, max(len(ids) - 1, 0))
         found = (ids[at] == sid) if len(ids) else np.zeros(len(sid), dtype=bool)
@@ -289,6 +349,10 @@ class _Validator:
         if split not in ("train", "test"):
             return
         pose = self._anchor_pose(where, table)
+        n_xyz = pc.list_value_length(table.column("lidar_xyz")).to_numpy(zero_copy_only=False)
+        if split == "test" and not (n_xyz % 3).any():  # else check_shapes has a problem
+            self.test_posed &= pose is not None and bool(np.isfinite(pose[:, :2]).all())
+            add_table(self.adequacy, split, table, anchor_pose=pose)
         if pose is not None:
             self.anchors.setdefault(split, []).append(pose)
             self.anchor_bags.setdefault(split, []).append(
@@ -480,11 +544,90 @@ class _Validator:
                     f"{mine.count}"
                 )
 
+    def check_adequacy(self) -> None:
+        """Empty splits, too few test places, no line-hit test sample (DESIGN §9)."""
+        for name in ("train", "test"):
+            if not self.report.rows.get(name):
+                self.problem(
+                    f"{name}/: the {name} split is empty; {EMPTY_FIX[name]} in params.yaml, "
+                    "then re-run 'drift-data label' and 'drift-data shard'"
+                )
+        if not self.report.rows.get("test"):
+            return
+        mine = self.adequacy.result(["test"])["splits"]["test"]
+        if mine["samples"] != self.report.rows["test"]:
+            return  # some test shard could not be read; that is already a problem
+        stored = self._stored_adequacy()
+        places, source = mine["places"], "the test shards"
+        if places is None and isinstance(stored, dict):
+            places, source = stored.get("places"), f"{STATS_PATH} {ADEQUACY_KEY}"
+        if places is None:
+            self.report.notes.append(
+                "test places not counted: the shards lack the anchor's map pose (columns "
+                f"{', '.join(ds.ANCHOR_COLUMNS)}) and {STATS_PATH} has no {ADEQUACY_KEY}; "
+                "pass --labels LABELS_DIR"
+            )
+        elif int(places) < self.bar.min_test_places:
+            self.problem(
+                f"test split holds {places} places ({PLACE_M:g} m cells of the anchor per bag, "
+                f"from {source}), under the minimum of {self.bar.min_test_places}: "
+                f"{MORE_PLACES} (--min-test-places lowers the bar for a small test dataset)"
+            )
+        hits = int(mine["line"]["hits"])
+        if hits < self.bar.min_test_line_hits:
+            self.problem(
+                f"test split has {hits} line-hit sample(s) (the straight line to goal_local "
+                f"collides in {hits} of {mine['samples']}), under the minimum of "
+                f"{self.bar.min_test_line_hits}: it cannot show avoidance; drive closer to "
+                "obstacles or through clutter, add worlds with obstacles near the route, or "
+                "lower split.block_m"
+            )
+        top = mine["largest_bag"]
+        share = top["places_share"] if top else None
+        if share is not None and mine["bags"] > 1 and share > MAX_BAG_SHARE:
+            self.report.notes.append(
+                f"test split: bag {top['bag_id']} holds {100 * share:.0f} % of the test places "
+                f"(over {100 * MAX_BAG_SHARE:.0f} %); the ranking leans on one world"
+            )
+        if isinstance(stored, dict):
+            self._compare_stored(stored, mine)
+
+    def _stored_adequacy(self) -> dict[str, Any] | None:
+        """The test entry of stats.json's adequacy record (None, with a note, if absent)."""
+        try:
+            record = load_adequacy(self.root / STATS_PATH)
+        except PipelineError:
+            return None  # check_stats reports an unreadable stats.json
+        if record is None:
+            self.report.notes.append(
+                f"{STATS_PATH}: no {ADEQUACY_KEY} record (DESIGN §9); rebuild with '{REBUILD}' "
+                "to record it"
+            )
+            return None
+        entry = dict(record.get("splits") or {}).get("test")
+        return entry if isinstance(entry, dict) else None
+
+    def _compare_stored(self, stored: dict[str, Any], mine: dict[str, Any]) -> None:
+        keys: list[tuple[str, Any, Any]] = [
+            ("samples", stored.get("samples"), mine["samples"]),
+            ("anchors", stored.get("anchors"), mine["anchors"]),
+            ("line.hits", dict(stored.get("line") or {}).get("hits"), mine["line"]["hits"]),
+        ]
+        if mine["places"] is not None and self.test_posed:
+            keys.append(("places", stored.get("places"), mine["places"]))
+        for key, theirs, ours in keys:
+            if theirs != ours:
+                self.problem(
+                    f"{STATS_PATH}: {ADEQUACY_KEY}.splits.test.{key} is {theirs}, the test "
+                    f"shards give {ours}; rebuild with '{REBUILD}'"
+                )
+
 
 def validate_dataset(
     root: Path,
     thresholds: ChallengeThresholds | None = None,
     split: SplitSettings | None = None,
+    adequacy: AdequacySettings | None = None,
 ) -> ValidationReport:
     """Check every shard and the meta files of a dataset.
 
@@ -492,12 +635,18 @@ def validate_dataset(
         root: the dataset folder.
         thresholds: the challenge section (the rule the challenge split must meet).
         split: how the split was made (defaults from info.json, else blocks of 50 m).
+        adequacy: the bar for comparing planners (default: 100 test places, 1 line hit).
 
     Returns:
         The report; ``report.ok`` is False when anything is wrong.
     """
     root = ds.require_dataset(root)
-    v = _Validator(root, thresholds or ChallengeThresholds(), split or SplitSettings())
+    v = _Validator(
+        root,
+        thresholds or ChallengeThresholds(),
+        split or SplitSettings(),
+        adequacy or AdequacySettings(),
+    )
     info: dict[str, Any] = {}
     try:
         info = ds.read_json(root / INFO_PATH)
@@ -524,26 +673,9 @@ def validate_dataset(
     v.check_split(info)
     v.check_challenge()
     v.check_stats()
+    if any_split:
+        v.check_adequacy()
     return v.report
-
-
-def _label_poses(labels: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted sample ids and their (n, 3) ``anchor_pose`` from ``<bag_id>/labels.parquet``."""
-    files = sorted(Path(labels).glob(f"*/{LABELS_FILE}"))
-    if not files:
-        raise InputNotFoundError(
-            f"{labels}: no */{LABELS_FILE}; pass the output folder of 'drift-data label'"
-        )
-    ids: list[np.ndarray] = []
-    poses: list[np.ndarray] = []
-    for f in files:
-        t = pq.read_table(f, columns=["sample_id", "anchor_pose"])
-        check_version("labels", pq.read_schema(f).metadata, str(f))
-        ids.append(np.asarray(t.column("sample_id").to_pylist(), dtype=str))
-        poses.append(ds.fixed_column(t, "anchor_pose", 3))
-    all_ids = np.concatenate(ids)
-    order = np.argsort(all_ids)
-    return all_ids[order], np.concatenate(poses)[order]
 
 
 def _block_keys(bag: np.ndarray, xy: np.ndarray, block_m: float) -> np.ndarray:

@@ -198,7 +198,8 @@ def test_no_update_info_leaves_meta_alone(dataset: Path, tmp_path: Path) -> None
     assert record["source_split"] == "test" and record["mode"] == "any"
     assert record["shards"] == ["challenge/part-00000.parquet"]
     # the subset still validates: its count is read from challenge/info.json
-    assert runner.invoke(app, ["validate", str(dataset)]).exit_code == 0
+    args = ["validate", str(dataset), "--min-test-places", "30"]  # a small fabricated set
+    assert runner.invoke(app, args).exit_code == 0
 
 
 def test_mining_the_challenge_split_is_refused(dataset: Path, tmp_path: Path) -> None:

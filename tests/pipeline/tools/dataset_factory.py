@@ -1,7 +1,10 @@
 """A small fabricated dataset (samples schema + meta files) with known metric values.
 
 Train anchors lie in the 50 m blocks x in [0, 50), test anchors in x in [100, 150), so
-the split is spatially disjoint; labels are straight 14.4 m paths of 16 waypoints.
+the split is spatially disjoint; labels are 14.4 m paths of 16 waypoints, straight except
+on the line-hit rows (``i % 3 == 1``): there a post stands on the straight line to the
+goal and the label bends 1 m around it. The background points lie within 0.15 m of the
+ground, so they are never obstacles. Every anchor is its own 1 m place.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.shards.adequacy import ADEQUACY_KEY, AdequacyAccumulator, add_table
 from pipeline.shards.info import STAT_FEATURES, DatasetInfo
 from schemas import schema_metadata, spec
 
@@ -22,6 +26,18 @@ if TYPE_CHECKING:
 N_TRAIN = 24
 N_TEST = 30
 BAGS = ("bag0000-a", "bag0001-b")
+POST_ALONG_M = 7.2  # the post's distance along the straight line
+BUMP_M = 1.0  # how far the bent label passes beside it
+
+
+def line_hit(i: int) -> bool:
+    """Whether row ``i``'s straight line to its goal runs into a post."""
+    return i % 3 == 1
+
+
+def astar_length(split: str, i: int) -> float:
+    """The A* length the labels of :func:`write_labels` give row ``i``."""
+    return (20.0 if split == "test" else 5.0) + i
 
 
 def metric_pattern(i: int) -> dict[str, float | None]:
@@ -39,13 +55,20 @@ def _row(split: str, i: int, rng: np.random.Generator) -> dict[str, Any]:
     base_x = 5.0 if split == "train" else 105.0
     heading = 0.05 * (i % 5)
     s = np.arange(1, 17) * 0.9
-    gt = np.stack([s * np.cos(heading), s * np.sin(heading)], axis=1)
+    side = BUMP_M * np.sin(np.pi * np.arange(1, 17) / 16) if line_hit(i) else np.zeros(16)
+    c, si = np.cos(heading), np.sin(heading)
+    gt = np.stack([s * c - side * si, s * si + side * c], axis=1)
     m = metric_pattern(i)
     has_expert = m["expert_jerk"] is not None
     expert = gt + np.stack([np.zeros(16), 0.02 * np.sin(s)], axis=1) if has_expert else None
     n = 30 + i
     xyz = rng.uniform(-25.0, 25.0, size=(n, 3)).astype(np.float32)
-    xyz[:, 2] = rng.uniform(0.0, 2.0, size=n)
+    xyz[:, 2] = rng.uniform(0.0, 0.15, size=n)
+    if line_hit(i):
+        post = POST_ALONG_M * np.array([c, si])
+        xyz[:5, :2] = post
+        xyz[:5, 2] = np.linspace(0.4, 1.2, 5)
+        xyz[5] = [post[0] + 0.5, post[1], 0.0]  # the ground beside it
     return {
         "sample_id": f"{BAGS[i % 2]}-{split}-{i:05d}",
         "bag_id": BAGS[i % 2],
@@ -122,8 +145,49 @@ def build_dataset(root: Path, n_train: int = N_TRAIN, n_test: int = N_TEST, seed
         bytes={k: (root / k / "part-00000.parquet").stat().st_size for k in tables},
     )
     (root / "meta" / "info.json").write_text(json.dumps(info.to_dict(), indent=2))
-    (root / "meta" / "stats.json").write_text(json.dumps(feature_stats(tables["train"]), indent=2))
+    stats = {**feature_stats(tables["train"]), ADEQUACY_KEY: adequacy_record(tables)}
+    (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=2))
     return root
+
+
+def adequacy_record(tables: dict[str, pa.Table]) -> dict[str, Any]:
+    """The ``_adequacy`` record the shard stage would write (no A* lengths: none here)."""
+    acc = AdequacyAccumulator()
+    for split, table in tables.items():
+        pose = np.stack(
+            [
+                np.asarray(table.column(c).to_pylist())
+                for c in ("anchor_x", "anchor_y", "anchor_yaw")
+            ],
+            axis=1,
+        )
+        add_table(acc, split, table, anchor_pose=pose)
+    return acc.result(list(tables))
+
+
+def write_labels(dataset: Path, labels: Path) -> None:
+    """``labels/<bag>/labels.parquet`` with each sample's anchor pose and A* length."""
+    rows: dict[str, list[dict[str, Any]]] = {b: [] for b in BAGS}
+    for split in ("train", "test"):
+        t = pq.read_table(dataset / split / "part-00000.parquet")
+        for i, r in enumerate(t.to_pylist()):
+            rows[r["bag_id"]].append(
+                {
+                    "sample_id": r["sample_id"],
+                    "bag_id": r["bag_id"],
+                    "stamp_ns": r["stamp_ns"],
+                    "split": split,
+                    "anchor_pose": [r["anchor_x"], r["anchor_y"], r["anchor_yaw"]],
+                    "astar_length_m": astar_length(split, i),
+                }
+            )
+    for bag, bag_rows in rows.items():
+        table = pa.Table.from_pylist(bag_rows, schema=spec("labels").schema)
+        (labels / bag).mkdir(parents=True, exist_ok=True)
+        pq.write_table(
+            table.replace_schema_metadata(schema_metadata("labels")),
+            labels / bag / "labels.parquet",
+        )
 
 
 def refresh_bytes(root: Path) -> None:

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.errors import InputNotFoundError
-from pipeline.tools.validate import validate_dataset
+from pipeline.tools.validate import AdequacySettings, validate_dataset
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -32,10 +32,16 @@ def edit_rows(shard: Path, edit: Callable[[list[dict[str, Any]]], None]) -> None
 
 # the fabricated dataset's split blocks; pinned so the tests do not follow params.yaml
 BLOCK_M = "50"
+# the fabricated test split holds N_TEST places, under the default bar of 100: the tests of
+# other checks lower it explicitly
+SMALL = AdequacySettings(min_test_places=N_TEST)
+SMALL_FLAGS = ["--min-test-places", str(N_TEST)]
 
 
-def validate(dataset: Path) -> Any:
-    return runner.invoke(app, ["validate", str(dataset), "--block-m", BLOCK_M])
+def validate(dataset: Path, *flags: str) -> Any:
+    return runner.invoke(
+        app, ["validate", str(dataset), "--block-m", BLOCK_M, *SMALL_FLAGS, *flags]
+    )
 
 
 def problems(result: Any) -> list[str]:
@@ -46,7 +52,7 @@ def test_a_clean_dataset_is_valid(dataset: Path) -> None:
     result = validate(dataset)
     assert result.exit_code == 0, result.stderr
     assert f"train {N_TRAIN}, test {N_TEST} rows" in result.stderr
-    report = validate_dataset(dataset)
+    report = validate_dataset(dataset, adequacy=SMALL)
     assert report.ok and not report.notes
 
 
@@ -169,7 +175,7 @@ def test_split_check_is_a_note_without_anchor_columns(dataset: Path) -> None:
         t = pq.read_table(shard)
         pq.write_table(t.drop_columns(["anchor_x", "anchor_y", "anchor_yaw"]), shard)
     refresh_bytes(dataset)
-    report = validate_dataset(dataset)
+    report = validate_dataset(dataset, adequacy=SMALL)
     assert report.ok, report.problems
     assert any("spatial split not checked" in n for n in report.notes)
 
@@ -284,7 +290,7 @@ def test_split_check_reads_anchor_poses_from_the_labels(dataset: Path, tmp_path:
     del poses["bag0001-b-test-00003"]
     _write_labels(labels, poses)
     result = runner.invoke(
-        app, ["validate", str(dataset), "--labels", str(labels), "--block-m", BLOCK_M]
+        app, ["validate", str(dataset), "--labels", str(labels), "--block-m", BLOCK_M, *SMALL_FLAGS]
     )
     assert result.exit_code == 8
     joined = "\n".join(problems(result))
@@ -296,7 +302,7 @@ def test_split_check_reads_anchor_poses_from_the_labels(dataset: Path, tmp_path:
 
 
 def test_split_by_bag(dataset: Path) -> None:
-    result = runner.invoke(app, ["validate", str(dataset), "--split-by", "bag"])
+    result = runner.invoke(app, ["validate", str(dataset), "--split-by", "bag", *SMALL_FLAGS])
     assert result.exit_code == 8
     assert any(
         "the split is by bag, but bags ['bag0000-a', 'bag0001-b'] are in train and test" in p
