@@ -180,12 +180,8 @@ def build_map(
     extrinsics = {k: np.asarray(v) for k, v in reg_report.get("extrinsics", {}).items()}
     reg_params = reg_report.get("params") or {}
     lidar_override = reg_params.get("lidar_frame")
-    # scans get the same motion compensation as in registration
-    deskewer = (
-        Deskewer(folder.odom(), int(reg_params.get("deskew_bins", 10)))
-        if reg_params.get("deskew")
-        else None
-    )
+    # scans get the same motion compensation as in registration (point by point)
+    deskewer = Deskewer.from_odom(folder.odom()) if reg_params.get("deskew") else None
     base_poses = track.matrices()
     origin, shape = grid_extent(
         track.position[usable, :2], cfg.max_range_m + cfg.pad_m, cfg.resolution_m
@@ -207,14 +203,19 @@ def build_map(
                         "re-run 'drift-data register --force'"
                     )
                 t = se3_compose(base_poses[i], extrinsics[frame])
-                xyz = scan.xyz
-                if deskewer is not None:
-                    xyz = deskewer.apply(xyz, scan.t_offset, scan.stamp_ns, extrinsics[frame])
-                yield t[:3, 3], transform_points(t, xyz)
+                if deskewer is None:
+                    yield t[:3, 3], transform_points(t, scan.xyz)
+                else:
+                    pts = deskewer.apply(
+                        scan.xyz, scan.t_offset, scan.stamp_ns, extrinsics[frame], target=t
+                    )
+                    yield t[:3, 3], pts
 
     for sensor, pts in scans_in_odom("ground"):
         ev.add_ground_candidates(sensor, pts)
     ev.finish_ground()
+    # both passes see the same scans: report the first pass's de-skew outcomes
+    deskew_counts = deskewer.counts.as_dict() if deskewer is not None else None
     for sensor, pts in scans_in_odom("evidence"):
         ev.add_scan(sensor, pts)
     grid, origin = crop_to_known(ev.classify(), origin, cfg.resolution_m, cfg.pad_m)
@@ -259,6 +260,8 @@ def build_map(
         "origin": origin.tolist(),
         "resolution_m": cfg.resolution_m,
         "scans_used": int(usable.sum()),
+        # scans moved point by point; raw_no_time / raw_no_pose fell back to raw points
+        "deskew": deskew_counts,
         "cells": counts,
         "poses_with_free_space": free_frac,
         "seconds": round(time.perf_counter() - started, 3),
@@ -276,7 +279,8 @@ def build_map(
             track.position[track.usable, :2],
             f"{folder.bag_id}: occupancy (inflated {inflation} m)",
         )
-        write_json(tmp / REPORT, report)
+        # the timing stays out of report.json (a data file, read by label): summary only
+        write_json(tmp / REPORT, {k: v for k, v in report.items() if k != "seconds"})
     return report, True
 
 
@@ -326,7 +330,9 @@ def _previous(out_dir: Path) -> dict[str, Any] | None:
 def write_summary(out_root: Path, reports: list[dict[str, Any]], path: Path | None = None) -> None:
     """``map/summary.json``: per-bag cell counts and truth figures (DVC metrics)."""
     bags = {
-        r["bag_id"]: {k: r[k] for k in ("cells", "poses_with_free_space", "vs_truth") if k in r}
+        r["bag_id"]: {
+            k: r[k] for k in ("cells", "poses_with_free_space", "vs_truth", "seconds") if k in r
+        }
         for r in reports
     }
     write_json(path or Path(out_root) / SUMMARY, {"bags": bags, "n_bags": len(bags)})

@@ -4,8 +4,11 @@ The label stage (which plans labels clear of these clouds' obstacles) and the sh
 stage (which writes them as ``lidar_xyz``) build them with the same code, so both see
 the same points.
 
-Each scan is moved into odom once (extrinsic, then its registered pose) and then,
-per sample, into the anchor's local frame: yaw-only rotation about the anchor,
+Each scan is moved into odom once: de-skewed point by point to its stamp
+(:class:`~pipeline.geometry.deskew.Deskewer`: every point by the odometry pose at its
+own time, relative to the stamp, as registration and mapping do), then by the
+extrinsic and its registered pose. Then, per sample, it goes into the anchor's local
+frame: yaw-only rotation about the anchor,
 ``z`` relative to the anchor's base_link (DESIGN §2). Points farther than
 ``crop_radius_m`` horizontally are dropped, then each frame is downsampled on its
 own: one point per occupied ``voxel_m`` voxel, the centroid of its points, so frames
@@ -22,6 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pipeline.errors import MissingDataError
+from pipeline.geometry.deskew import DeskewCounts, Deskewer
 from pipeline.geometry.obstacles import Clearance
 from pipeline.geometry.transforms import se3, static_transform
 from pipeline.io.extracted import SCANS
@@ -111,12 +115,25 @@ def merge_frames(
     return np.concatenate(clouds), np.concatenate(index)
 
 
+def scan_deskewer(
+    folder: ExtractFolder, poses: Poses, counts: DeskewCounts | None = None
+) -> Deskewer:
+    """The de-skewer of a bag's scans: its odometry, else its registered trajectory."""
+    if folder.has_odometry:
+        return Deskewer.from_odom(folder.odom(), counts)
+    rows = poses.track_rows()
+    return Deskewer(poses.stamp_ns[rows], poses.xyz[rows], poses.quat[rows], counts)
+
+
 def iter_sample_clouds(
     folder: ExtractFolder,
     poses: Poses,
     frames: np.ndarray,
     crop_radius_m: float,
     voxel_m: float,
+    *,
+    deskew: bool = True,
+    deskew_counts: DeskewCounts | None = None,
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
     """The sample cloud of every row of ``frames``, streaming the bag's scans once.
 
@@ -127,6 +144,11 @@ def iter_sample_clouds(
             non-decreasing order of their newest frame (anchor stamp order).
         crop_radius_m: horizontal crop radius.
         voxel_m: per-frame voxel size.
+        deskew: de-skew every scan point by point (:func:`scan_deskewer`); False moves
+            the raw points by their stamp pose only.
+        deskew_counts: tallies, per scan used, whether it was de-skewed or fell back to
+            its raw points (no per-point time, or no pose covering the sweep), for the
+            caller's report.
 
     Yields:
         ``(row, xyz, frame_index)`` in row order; consecutive rows with the same anchor
@@ -143,8 +165,9 @@ def iter_sample_clouds(
     cache: dict[int, np.ndarray] = {}
     extrinsic: dict[str, np.ndarray] = {}
     last: tuple[int, tuple[np.ndarray, np.ndarray]] | None = None
+    deskewer = scan_deskewer(folder, poses, deskew_counts) if deskew else None
     nxt = 0
-    for scan in folder.iter_scans():
+    for scan in folder.iter_scans(with_time=deskewer is not None):
         if scan.index in needed:
             if scan.frame_id not in extrinsic:
                 extrinsic[scan.frame_id] = static_transform(
@@ -152,9 +175,11 @@ def iter_sample_clouds(
                 )
             r = poses.row_of_scan[scan.index]
             t_odom = se3(poses.xyz[r], poses.quat[r]) @ extrinsic[scan.frame_id]
-            cache[scan.index] = (
-                np.asarray(scan.xyz, dtype=np.float64) @ t_odom[:3, :3].T + t_odom[:3, 3]
-            )
+            xyz = scan.xyz
+            if deskewer is not None:
+                # in the sensor frame (small coordinates, float32), then to odom in float64
+                xyz = deskewer.apply(xyz, scan.t_offset, scan.stamp_ns, extrinsic[scan.frame_id])
+            cache[scan.index] = np.asarray(xyz, dtype=np.float64) @ t_odom[:3, :3].T + t_odom[:3, 3]
         while nxt < n and ready_at[nxt] <= scan.index:
             a = int(frames[nxt, 0])
             if last is None or last[0] != a:
