@@ -48,6 +48,8 @@ if TYPE_CHECKING:
 REPORT = "report.json"
 MAP_PCD = "map.pcd"
 SUMMARY = "summary.json"
+# wall/CPU timings: returned and put in summary.json, never written to the data file report.json
+TIMING_KEYS = ("seconds", "scans_per_s", "cpu_seconds", "scans_per_cpu_s")
 STAGE_VERSION = "1"
 
 
@@ -84,8 +86,8 @@ class RegisterConfig:
         prior_sigma_deg: per-scan rotation uncertainty of the odometry increment.
         min_range_m: drop returns closer than this (the robot's own body).
         seed: seed of the source point subsampling.
-        deskew: motion-compensate each sweep with odometry (needs t_offset).
-        deskew_bins: time slices per sweep for the compensation.
+        deskew: motion-compensate each sweep, every point by the odometry pose
+            interpolated at its own time (needs t_offset; see pipeline.geometry.deskew).
         level: rotate the registered trajectory and map so that the plane fitted
             to the driven path is level (the start tilt is unobservable otherwise).
         level_min_extent_m: path spread (std) a direction needs to be leveled.
@@ -118,7 +120,6 @@ class RegisterConfig:
     min_range_m: float = 1.0
     seed: int = 0
     deskew: bool = True
-    deskew_bins: int = 10
     level: bool = True
     level_min_extent_m: float = 5.0
 
@@ -216,8 +217,7 @@ def register_bag(
     tf_static = folder.tf_static()
     icp = LocalMapIcp(cfg.icp_config(), seed=cfg.seed) if cfg.icp else None
     vmap = VoxelMap(cfg.map_voxel_m)
-    deskewer = Deskewer(odom, cfg.deskew_bins) if cfg.deskew else None
-    n_deskewed = 0
+    deskewer = Deskewer.from_odom(odom) if cfg.deskew else None
     prev_odom: np.ndarray | None = None
     prev_ref: np.ndarray | None = None
     n_icp_tried = 0
@@ -250,9 +250,8 @@ def register_bag(
                 t_base_lidar = extrinsics[frame]
                 source[i] = SOURCE_ODOM
                 xyz = scan.xyz
-                if deskewer is not None and scan.t_offset is not None:
+                if deskewer is not None:
                     xyz = deskewer.apply(xyz, scan.t_offset, scan.stamp_ns, t_base_lidar)
-                    n_deskewed += 1
                 if icp is not None:
                     prepared = icp.prepare(xyz)
                     res = icp.register(prepared, se3_compose(guess, t_base_lidar))
@@ -297,7 +296,9 @@ def register_bag(
         "counts": counts,
         "scans_outside_odometry": int(np.sum(~interp.inside)),
         "scans_across_odom_gaps": int(np.sum(interp.inside & gap)),
-        "scans_deskewed": n_deskewed,
+        # scans moved point by point; raw_no_time / raw_no_pose fell back to raw points
+        "scans_deskewed": deskewer.counts.deskewed if deskewer is not None else 0,
+        "deskew": deskewer.counts.as_dict() if deskewer is not None else None,
         "leveling_tilt_deg": float(np.degrees(np.arccos(np.clip(level_t[2, 2], -1.0, 1.0)))),
         "icp": {
             "enabled": cfg.icp,
@@ -329,7 +330,7 @@ def register_bag(
     with atomic_dir(out_dir) as tmp:
         write_poses(tmp / "poses.parquet", track)
         write_pcd(str(tmp / MAP_PCD), transform_points(level_t, vmap.points()))
-        write_json(tmp / REPORT, report)
+        write_json(tmp / REPORT, {k: v for k, v in report.items() if k not in TIMING_KEYS})
     return report, True
 
 
@@ -357,7 +358,8 @@ def summarize(reports: list[dict[str, Any]]) -> dict[str, Any]:
             "scans": r["scans"],
             "counts": r["counts"],
             "icp_acceptance_rate": r["icp"]["acceptance_rate"],
-            "scans_per_s": r["scans_per_s"],
+            # timings only for bags computed in this run (report.json holds none)
+            **{k: r[k] for k in TIMING_KEYS if k in r},
         }
         if "ate" in r:
             entry["ate"] = r["ate"]

@@ -1,4 +1,16 @@
-"""Scan-to-local-map ICP (Open3D, point-to-plane) and a bounded voxel map accumulator."""
+"""Scan-to-local-map ICP (point-to-plane) and a bounded voxel map accumulator.
+
+Everything that decides a pose is numpy/scipy, not Open3D. Open3D (0.20) runs on TBB
+threads, which ``OMP_NUM_THREADS`` does not bound, and its ``registration_icp`` gave a
+different transform and RMSE in the last bits from run to run on the same inputs (same
+correspondences: its sums are reduced in a thread-dependent order). Each pose seeds the
+next scan's ICP and thresholds decide acceptance and keyframes, so those bits grew into
+poses apart by up to millimetres.
+Here every reduction is a fixed-order numpy loop (``einsum`` without ``optimize``, so no
+BLAS; ``bincount``; ``np.sum``) and every neighbour search an exact k-d tree query, so
+one input gives one answer, bit for bit, at any thread count. Open3D keeps only per-point
+work (normals: one PCA per point, no sums across points) and writing ``map.pcd``.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from pipeline.geometry.transforms import rotation_angle, se3_compose, se3_inverse, transform_points
-
-_REG = o3d.pipelines.registration
 
 # Voxel keys pack three signed 21-bit cell indices into one int64 (±104 km at 0.1 m).
 _KEY_BITS = 21
@@ -62,11 +73,127 @@ class IcpResult:
 
 
 def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """Open3D voxel-grid downsampling (centroid per voxel) of (N, 3) points."""
-    if points.shape[0] == 0:
+    """Voxel-grid downsampling (centroid per voxel) of (N, 3) points.
+
+    The grid is Open3D's (``voxel_down_sample``: cells anchored half a voxel below the
+    minimum); the centroids are summed in input order and come out sorted by cell, so
+    the result does not depend on hash-map iteration order or threads.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.shape[0] == 0:
         return np.zeros((0, 3), dtype=np.float64)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
-    return np.asarray(pcd.voxel_down_sample(voxel_m).points)
+    origin = pts.min(axis=0) - 0.5 * voxel_m
+    idx = np.floor((pts - origin) / voxel_m).astype(np.int64)
+    dims = idx.max(axis=0) + 1
+    keys = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    _, inverse = np.unique(keys, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    count = np.bincount(inverse).astype(np.float64)
+    sums = np.stack([np.bincount(inverse, weights=pts[:, k]) for k in range(3)], axis=1)
+    return np.asarray(sums / count[:, None])
+
+
+def estimate_normals(points: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
+    """Open3D's normals (M, 3): PCA of each point's ``max_nn`` nearest neighbours within
+    ``radius_m``. Each normal is a function of its own neighbourhood only (a per-point
+    parallel-for, no reduction across points), so threads do not change the values."""
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
+    return np.asarray(pcd.normals).copy()
+
+
+@dataclass(frozen=True)
+class IcpTarget:
+    """A local map ready for point-to-plane ICP: points, normals, k-d tree."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    tree: cKDTree
+
+
+@dataclass(frozen=True)
+class IcpOutcome:
+    """Open3D's ``RegistrationResult``: the transform, inlier share, RMSE, matches."""
+
+    transformation: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    correspondence_set: np.ndarray  # (K, 2) int64 [source index, target index]
+
+
+def point_to_plane_icp(
+    src: np.ndarray,
+    target: IcpTarget,
+    max_correspondence_m: float,
+    init: np.ndarray,
+    max_iterations: int,
+    relative_fitness: float = 1e-6,
+    relative_rmse: float = 1e-6,
+) -> IcpOutcome:
+    """Open3D's ``registration_icp`` with ``TransformationEstimationPointToPlane``.
+
+    Same loop and stopping rule: match each transformed source point to its nearest
+    target point within ``max_correspondence_m``, solve the linearized point-to-plane
+    step (J^T J x = -J^T r, x = [rx, ry, rz, tx, ty, tz], rotation Rz Ry Rx), stop when
+    fitness and RMSE change less than the relative thresholds. Deterministic.
+    """
+    n = src.shape[0]
+
+    def match(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        moved = np.einsum("ij,nj->ni", t[:3, :3], src) + t[:3, 3]
+        dist, nbr = target.tree.query(moved, k=1, distance_upper_bound=max_correspondence_m)
+        ok = np.isfinite(dist)
+        corr = np.stack([np.flatnonzero(ok), nbr[ok]], axis=1).astype(np.int64)
+        k = corr.shape[0]
+        rmse = float(np.sqrt(np.sum(dist[ok] ** 2) / k)) if k else 0.0
+        return moved, corr, k / n if n else 0.0, rmse
+
+    t = np.array(init, dtype=np.float64)
+    moved, corr, fitness, rmse = match(t)
+    for _ in range(max_iterations):
+        t = _point_to_plane_step(moved, target, corr) @ t
+        prev_fitness, prev_rmse = fitness, rmse
+        moved, corr, fitness, rmse = match(t)
+        if abs(prev_fitness - fitness) < relative_fitness and abs(prev_rmse - rmse) < relative_rmse:
+            break
+    return IcpOutcome(t, fitness, rmse, corr)
+
+
+def _point_to_plane_step(moved: np.ndarray, target: IcpTarget, corr: np.ndarray) -> np.ndarray:
+    """One Gauss-Newton update (4, 4) for the matched points (identity if unsolvable)."""
+    if corr.shape[0] == 0:
+        return np.eye(4)
+    s = moved[corr[:, 0]]
+    nrm = target.normals[corr[:, 1]]
+    r = np.einsum("ij,ij->i", s - target.points[corr[:, 1]], nrm)
+    jac = np.concatenate([np.cross(s, nrm), nrm], axis=1)
+    jtj = np.einsum("ni,nj->ij", jac, jac)
+    jtr = np.einsum("ni,n->i", jac, r)
+    try:
+        x = np.linalg.solve(jtj, -jtr)
+    except np.linalg.LinAlgError:
+        return np.eye(4)
+    if not np.isfinite(x).all():
+        return np.eye(4)
+    out = np.eye(4)
+    out[:3, :3] = _rot_z(x[2]) @ _rot_y(x[1]) @ _rot_x(x[0])
+    out[:3, 3] = x[3:]
+    return out
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class LocalMapIcp:
@@ -80,13 +207,9 @@ class LocalMapIcp:
     def __init__(self, cfg: IcpConfig, seed: int = 0) -> None:
         self.cfg = cfg
         self._frames: deque[np.ndarray] = deque(maxlen=cfg.local_map_keyframes)
-        self._target: o3d.geometry.PointCloud | None = None
+        self._target: IcpTarget | None = None
         self._last_key: np.ndarray | None = None
         self._rng = np.random.default_rng(seed)
-        self._criteria = _REG.ICPConvergenceCriteria(
-            relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations
-        )
-        self._estimation = _REG.TransformationEstimationPointToPlane()
 
     def prepare(self, points: np.ndarray) -> np.ndarray:
         """Crop the robot's own returns and voxelize a scan (sensor frame)."""
@@ -103,18 +226,12 @@ class LocalMapIcp:
             src = scan_vox
             if src.shape[0] > cfg.max_source_points:
                 src = src[self._subsample(src)]
-            source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
-            reg = _REG.registration_icp(
-                source,
-                self._target,
-                cfg.max_correspondence_m,
-                guess,
-                self._estimation,
-                self._criteria,
+            reg = point_to_plane_icp(
+                src, self._target, cfg.max_correspondence_m, guess, cfg.max_iterations
             )
-            pose = np.asarray(reg.transformation)
+            pose = reg.transformation
             if cfg.fuse_odometry:
-                pose = self._fuse(src, guess, pose, np.asarray(reg.correspondence_set))
+                pose = self._fuse(src, guess, pose, reg.correspondence_set)
             delta = se3_compose(se3_inverse(guess), pose)
             plausible = (
                 np.linalg.norm(delta[:3, 3]) <= cfg.max_correction_m
@@ -142,11 +259,12 @@ class LocalMapIcp:
         cfg = self.cfg
         if corr.shape[0] < 6 or self._target is None:
             return pose
-        normals = np.asarray(self._target.normals)[corr[:, 1]]
+        normals = self._target.normals[corr[:, 1]]
         centre = pose[:3, 3]
         q = transform_points(pose, src[corr[:, 0]]) - centre
         jac = np.concatenate([np.cross(q, normals), normals], axis=1)  # d r / d (omega, t)
-        info = jac.T @ jac / cfg.icp_sigma_m**2
+        # einsum (no BLAS): a fixed summation order, whatever the thread count
+        info = np.einsum("ni,nj->ij", jac, jac) / cfg.icp_sigma_m**2
         prior = np.diag(
             [1.0 / np.radians(cfg.prior_sigma_deg) ** 2] * 3 + [1.0 / cfg.prior_sigma_m**2] * 3
         )
@@ -193,13 +311,8 @@ class LocalMapIcp:
         self._last_key = pose
         self._frames.append(transform_points(pose, scan_vox))
         merged = voxel_downsample(np.concatenate(list(self._frames)), self.cfg.voxel_m)
-        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(merged))
-        target.estimate_normals(
-            o3d.geometry.KDTreeSearchParamHybrid(
-                radius=self.cfg.normal_radius_m, max_nn=self.cfg.normal_max_nn
-            )
-        )
-        self._target = target
+        normals = estimate_normals(merged, self.cfg.normal_radius_m, self.cfg.normal_max_nn)
+        self._target = IcpTarget(merged, normals, cKDTree(merged))
 
 
 def _log_so3(r: np.ndarray) -> np.ndarray:
