@@ -48,10 +48,19 @@ class SimConfig:
     doorway_width_m: tuple[float, float] = (1.3, 1.7)
     lintel_m: float = 2.1
 
-    # --- robot (a Husky A200: 0.99 x 0.67 m, 1.0 m/s top speed) ---
+    # --- robot (a Husky A200: 0.99 x 0.67 m; its rated 1.0 m/s top speed is raised to
+    # 1.2 m/s so the operator's pace can span 0.3-1.2 m/s) ---
     robot_radius_m: float = 0.35
-    max_speed_mps: float = 1.0
-    cruise_speed_mps: float = 0.9
+    max_speed_mps: float = 1.2
+    cruise_speed_mps: float = 0.9  # used where a route carries no speed profile
+    # the operator's pace: one cruise speed per stretch of route, drawn from the seed
+    speed_range_mps: tuple[float, float] = (0.3, 1.2)
+    speed_stretch_s: tuple[float, float] = (6.0, 18.0)  # how long one pace is held
+    stops_per_100m: float = 1.5
+    stop_s: tuple[float, float] = (1.0, 4.0)
+    # chance that the next tile of the wander is one already seen (passed the other way),
+    # per new tile since the last revisit
+    revisit_prob: float = 0.3
     narrow_speed_mps: float = 0.5
     max_accel_mps2: float = 1.0
     max_decel_mps2: float = 1.5
@@ -95,10 +104,20 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         # params.yaml gives lists; keep tuples so the config stays hashable and typed
-        for name in ("formats", "ground_wavelength_m", "passage_width_m", "doorway_width_m"):
+        for name in (
+            "formats",
+            "ground_wavelength_m",
+            "passage_width_m",
+            "doorway_width_m",
+            "speed_range_mps",
+            "speed_stretch_s",
+            "stop_s",
+        ):
             value = getattr(self, name)
             if isinstance(value, str):
                 value = tuple(v.strip() for v in value.split(",") if v.strip())
+            if name != "formats":
+                value = tuple(float(v) for v in value)
             object.__setattr__(self, name, tuple(value))
         # canonical order and no repeats, so equal requests hash equal
         known = [f for f in FORMATS if f in self.formats]
@@ -125,6 +144,11 @@ class SimConfig:
             raise ValidationError("simulate.rings must be >= 2")
         if self.mcap_compression not in ("zstd", "lz4", "none"):
             raise ValidationError("simulate.mcap_compression must be zstd, lz4 or none")
+        lo, hi = self.speed_range_mps
+        if not 0 < lo <= hi <= self.max_speed_mps:
+            raise ValidationError(
+                "simulate.speed_range_mps must be 0 < low <= high <= max_speed_mps"
+            )
         if self.world_size_m < 2 * self.tile_m:
             raise ValidationError("simulate.world_size_m must hold at least 2x2 tiles")
 

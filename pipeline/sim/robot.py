@@ -1,9 +1,10 @@
 """The Husky-like robot: a pure-pursuit driver on the route, limits, terrain attitude, odometry.
 
 The driver (the simulated teleoperator) commands ``cmd_vel`` from a lookahead
-point on the route, slows down in tight places, and on the route's swerve
-stretches throws the stick full left and right; the base follows the command
-within its acceleration and yaw-rate limits. Odometry integrates the measured
+point on the route, holds the route's pace for each stretch (0.3-1.2 m/s by
+default), slows down in tight places, halts and waits at the route's stops, and
+on the route's swerve stretches throws the stick full left and right; the base
+follows the command within its acceleration and yaw-rate limits. Odometry integrates the measured
 wheel speed and yaw rate with a per-drive scale error and a random-walk yaw-rate
 bias, so it drifts away from the ground truth while agreeing with it at the first
 stamp.
@@ -11,6 +12,7 @@ stamp.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -23,7 +25,7 @@ if TYPE_CHECKING:
 
 TURN_IN_PLACE_RAD = np.pi / 2  # a target further round than this is turned to on the spot
 CLEARANCE_SLOW_M = 1.1  # below this clearance the driver slows to narrow_speed
-STOP_DIST_M = 1.5  # start braking this far before the route's end
+STOP_REACHED_M = 0.3  # at a route stop once this close and (almost) still
 
 
 @dataclass
@@ -97,75 +99,99 @@ def attitude(
 def drive(
     world: World, route: Route, clearance: Clearance, cfg: SimConfig, rng: np.random.Generator
 ) -> Drive:
-    """Drive ``route`` for ``cfg.duration_s`` s (a Python loop per time step, not per point)."""
+    """Drive ``route`` for ``cfg.duration_s`` s (a Python loop per time step, not per point).
+
+    The operator holds the route's cruise speed for the stretch (slower in tight
+    places, in turns and before the end), brakes to a halt at the route's stops
+    and waits there, then drives on.
+    """
     dt = 1.0 / cfg.odom_hz
     n = round(cfg.duration_s * cfg.odom_hz) + 1
     path = route.xy
+    n_path = len(path)
     seg = np.hypot(*np.diff(path, axis=0).T)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
-    path_clear = clearance.at(path)
     ds = float(np.median(seg)) if len(seg) else 0.1
     look_n = max(round(cfg.lookahead_m / ds), 1)
     window = max(round(2.0 / ds), 4)
+    # the speed the operator wants at each route point: the stretch's cruise speed,
+    # capped where the clearance within the next 3 lookaheads is tight
+    cruise = route.speed if route.speed is not None else np.full(n_path, cfg.cruise_speed_mps)
+    tight = np.concatenate([[0], np.cumsum(clearance.at(path) < CLEARANCE_SLOW_M)])
+    ahead = np.minimum(np.arange(n_path) + 3 * look_n, n_path)
+    tight_ahead = tight[ahead] > tight[:n_path]
+    v_want = np.minimum(np.where(tight_ahead, cfg.narrow_speed_mps, cruise), cfg.max_speed_mps)
+    v_want_l = v_want.tolist()
+    arc_l = arc.tolist()
+    px, py = path[:, 0], path[:, 1]
+    px_l, py_l = px.tolist(), py.tolist()
+    swerve_l = (route.swerve if route.swerve is not None else np.zeros(n_path, bool)).tolist()
+    stops = list(route.stops)
+    brake = 0.8 * cfg.max_decel_mps2  # the driver brakes a little short of the limit
 
-    out = {k: np.zeros(n) for k in ("x", "y", "yaw", "v", "w", "v_cmd", "w_cmd")}
-    x, y = float(path[0, 0]), float(path[0, 1])
+    xs_o, ys_o, yaw_o = np.zeros(n), np.zeros(n), np.zeros(n)
+    v_o, w_o, vc_o, wc_o = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    x, y = px_l[0], py_l[0]
     yaw = start_yaw(route)
     v = w = 0.0
     i_near = 0
-    swerve = route.swerve if route.swerve is not None else np.zeros(len(path), dtype=bool)
     t_swerve: float | None = None
+    hold_until: float | None = None
+    wmax, two_pi, pi = cfg.max_yaw_rate_rps, 2 * math.pi, math.pi
+    dv_up, dv_dn = cfg.max_accel_mps2 * dt, cfg.max_decel_mps2 * dt
+    dw = cfg.max_yaw_accel_rps2 * dt
     for k in range(n):
-        hi = min(i_near + window, len(path))
-        d2 = (path[i_near:hi, 0] - x) ** 2 + (path[i_near:hi, 1] - y) ** 2
-        i_near += int(np.argmin(d2))
-        j = min(i_near + look_n, len(path) - 1)
-        tx, ty = path[j, 0] - x, path[j, 1] - y
-        alpha = float(_wrap(np.array(np.arctan2(ty, tx) - yaw)))
-        dist = max(float(np.hypot(tx, ty)), 1e-6)
-        remaining = float(arc[-1] - arc[i_near])
-        # the operator's speed: cruise, slower in tight places and before the end
-        ahead = path_clear[i_near : min(i_near + 3 * look_n, len(path))]
-        v_des = cfg.narrow_speed_mps if ahead.min() < CLEARANCE_SLOW_M else cfg.cruise_speed_mps
-        v_des = min(
-            v_des, cfg.max_speed_mps, np.sqrt(2 * cfg.max_decel_mps2 * max(remaining - 0.2, 0.0))
-        )
-        if remaining < 0.15:
+        tk = k * dt
+        hi = min(i_near + window, n_path)
+        d2 = (px[i_near:hi] - x) ** 2 + (py[i_near:hi] - y) ** 2
+        i_near += int(d2.argmin())
+        j = min(i_near + look_n, n_path - 1)
+        tx, ty = px_l[j] - x, py_l[j] - y
+        alpha = (math.atan2(ty, tx) - yaw + pi) % two_pi - pi
+        dist = max(math.hypot(tx, ty), 1e-6)
+        remaining = arc_l[-1] - arc_l[i_near]
+        v_des = min(v_want_l[i_near], math.sqrt(2 * cfg.max_decel_mps2 * max(remaining - 0.2, 0.0)))
+        if hold_until is not None and tk >= hold_until:
+            hold_until = None
+            stops.pop(0)
+        if hold_until is None and stops:
+            to_stop = arc_l[stops[0][0]] - arc_l[i_near]
+            if to_stop < STOP_REACHED_M and v < 0.02:
+                hold_until = tk + stops[0][1]
+            else:
+                v_des = min(v_des, math.sqrt(2 * brake * max(to_stop - 0.05, 0.0)))
+        if remaining < 0.15 or hold_until is not None:
             v_cmd, w_cmd = 0.0, 0.0
         elif abs(alpha) > TURN_IN_PLACE_RAD:
-            v_cmd, w_cmd = 0.0, float(np.sign(alpha)) * cfg.max_yaw_rate_rps
+            v_cmd, w_cmd = 0.0, math.copysign(wmax, alpha)
         else:
-            kappa = 2.0 * np.sin(alpha) / dist
+            kappa = 2.0 * math.sin(alpha) / dist
             # keep the commanded turn within the yaw-rate limit by slowing down, as a driver does
-            if abs(kappa) * v_des > cfg.max_yaw_rate_rps:
-                v_des = cfg.max_yaw_rate_rps / abs(kappa)
-            v_cmd, w_cmd = float(v_des), float(v_des * kappa)
-            if swerve[i_near]:
+            if abs(kappa) * v_des > wmax:
+                v_des = wmax / abs(kappa)
+            v_cmd, w_cmd = v_des, v_des * kappa
+            if swerve_l[i_near]:
                 # a hard swerve: full stick left and right, pursuit keeps the mean on the route
                 if t_swerve is None:
-                    t_swerve = k * dt
-                phase = np.sin(2 * np.pi * (k * dt - t_swerve) / cfg.swerve_period_s)
-                w_cmd = float(
-                    np.clip(
-                        w_cmd + np.sign(phase) * cfg.max_yaw_rate_rps,
-                        -cfg.max_yaw_rate_rps,
-                        cfg.max_yaw_rate_rps,
-                    )
-                )
+                    t_swerve = tk
+                phase = math.sin(two_pi * (tk - t_swerve) / cfg.swerve_period_s)
+                stick = 0.0 if phase == 0 else math.copysign(wmax, phase)
+                w_cmd = min(max(w_cmd + stick, -wmax), wmax)
             else:
                 t_swerve = None
-        out["v_cmd"][k], out["w_cmd"][k] = v_cmd, w_cmd
-        v += float(np.clip(v_cmd - v, -cfg.max_decel_mps2 * dt, cfg.max_accel_mps2 * dt))
-        w += float(np.clip(w_cmd - w, -cfg.max_yaw_accel_rps2 * dt, cfg.max_yaw_accel_rps2 * dt))
-        v = float(np.clip(v, 0.0, cfg.max_speed_mps))
-        w = float(np.clip(w, -cfg.max_yaw_rate_rps, cfg.max_yaw_rate_rps))
+        vc_o[k], wc_o[k] = v_cmd, w_cmd
+        v += min(max(v_cmd - v, -dv_dn), dv_up)
+        w += min(max(w_cmd - w, -dw), dw)
+        v = min(max(v, 0.0), cfg.max_speed_mps)
+        w = min(max(w, -wmax), wmax)
         # the stored twist is the one applied over [t_k, t_k+1)
-        out["x"][k], out["y"][k], out["yaw"][k], out["v"][k], out["w"][k] = x, y, yaw, v, w
+        xs_o[k], ys_o[k], yaw_o[k], v_o[k], w_o[k] = x, y, yaw, v, w
         # midpoint integration of the unicycle
         ym = yaw + 0.5 * w * dt
-        x += v * np.cos(ym) * dt
-        y += v * np.sin(ym) * dt
-        yaw = float(_wrap(np.array(yaw + w * dt)))
+        x += v * math.cos(ym) * dt
+        y += v * math.sin(ym) * dt
+        yaw = (yaw + w * dt + pi) % two_pi - pi
+    out = {"x": xs_o, "y": ys_o, "yaw": yaw_o, "v": v_o, "w": w_o, "v_cmd": vc_o, "w_cmd": wc_o}
 
     t = np.arange(n) * dt
     xs, ys, yaws = out["x"], out["y"], out["yaw"]

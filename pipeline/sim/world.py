@@ -11,10 +11,18 @@ The world is cut into square tiles; each tile holds one feature class (open
 field, tree grove, scattered rocks and bushes, a cluttered patch with a lane
 through it, a narrow passage in a long wall, a building with doorways, garden
 walls) and a list of gate waypoints that the teleoperated route passes through.
+
+Everything about a world's layout is drawn from its own seed (the dataset seed and
+the world index): which classes fill the tiles and where they sit, each tile's
+orientation, the per-world object densities and the terrain. Only the start is
+fixed in kind: the drive starts in an open field, and the tiles with the challenge
+situations (building, corridor, clutter) lie within two tiles of it so that even a
+short drive reaches them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -73,8 +81,11 @@ class World:
     lo: np.ndarray  # float32 (H, W), obstacle bottom above ground
     hi: np.ndarray  # float32 (H, W), obstacle top above ground; 0 = none
     material: np.ndarray  # uint8 (H, W)
+    # tile i: its class, gate waypoints (in order of one pass), and (row, col) in the
+    # world's tile grid; tile 0 is the open field the drive starts in
     tiles: list[str] = field(default_factory=list)
     gates: list[list[tuple[float, float]]] = field(default_factory=list)
+    tile_cells: list[tuple[int, int]] = field(default_factory=list)
     passages: list[Passage] = field(default_factory=list)
     clutter_lanes: list[list[tuple[float, float]]] = field(default_factory=list)
     open_fields: list[tuple[float, float, float, float]] = field(default_factory=list)
@@ -242,17 +253,25 @@ class _Tile:
 
 
 def _ground(cfg: SimConfig, rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """A smooth heightfield: a few long-wavelength sinusoids in random directions."""
-    n_waves = 4
+    """A smooth heightfield: a few long-wavelength sinusoids in random directions.
+
+    The number of waves and the relief (50-100 % of ``ground_amplitude_m``) are drawn
+    per world. Each wave is separable, sin(a(x) + b(y)) = sin a cos b + cos a sin b,
+    so it costs two outer products instead of a sine per cell.
+    """
+    n_waves = int(rng.integers(3, 7))
     lam = rng.uniform(*cfg.ground_wavelength_m, size=n_waves)
     ang = rng.uniform(0, 2 * np.pi, size=n_waves)
     phase = rng.uniform(0, 2 * np.pi, size=n_waves)
     amp = rng.uniform(0.5, 1.0, size=n_waves)
-    amp *= cfg.ground_amplitude_m / amp.sum()
+    amp *= cfg.ground_amplitude_m * float(rng.uniform(0.5, 1.0)) / amp.sum()
     g = np.zeros((ys.size, xs.size), dtype=np.float64)
     for a, lm, th, ph in zip(amp, lam, ang, phase, strict=True):
         k = 2 * np.pi / lm
-        g += a * np.sin(k * (np.cos(th) * xs[None, :] + np.sin(th) * ys[:, None]) + ph)
+        ax = k * np.cos(th) * xs + ph
+        by = k * np.sin(th) * ys
+        g += np.outer(a * np.cos(by), np.sin(ax))
+        g += np.outer(a * np.sin(by), np.cos(ax))
     return g.astype(np.float32)
 
 
@@ -364,7 +383,7 @@ def _build_clutter(w: World, t: _Tile, cfg: SimConfig) -> list[tuple[float, floa
     ys = np.concatenate([[0.0], rng.uniform(-4.0, 4.0, size=4), [0.0]])
     lane = np.stack([xs, ys], axis=1)
     lane_half = float(rng.uniform(0.95, 1.25))
-    centers = rng.uniform(-patch, patch, size=(cfg.clutter_objects * 3, 2))
+    centers = rng.uniform(-patch, patch, size=(cfg.clutter_objects * 4, 2))
     radii = rng.uniform(0.25, 0.6, size=len(centers))
     keep = _dist_to_polyline(centers, lane) > lane_half + radii
     placed = 0
@@ -398,7 +417,8 @@ def _build_corridor(w: World, t: _Tile, cfg: SimConfig) -> list[tuple[float, flo
     t.wall((0.0, off - yc), (0.0, -half + 3.0), height)
     w.passages.append(Passage("corridor", t.to_world((0.0, off)), width, t.axis((1.0, 0.0))))
     w.counts["walls"] = w.counts.get("walls", 0) + 4
-    return [(x0 - 4.0, off), (x0 - 0.5, off), (x1 + 0.5, off), (x1 + 4.0, off)]
+    # a gate mid-passage: the way round the barrier can cost less than the tight passage
+    return [(x0 - 4.0, off), (x0 - 0.5, off), (0.0, off), (x1 + 0.5, off), (x1 + 4.0, off)]
 
 
 def _build_building(w: World, t: _Tile, cfg: SimConfig) -> list[tuple[float, float]]:
@@ -458,13 +478,49 @@ _BUILDERS = {
 }
 
 
-def tour_order(n: int) -> list[tuple[int, int]]:
-    """Tiles (row, col) in boustrophedon order, so consecutive tiles are neighbours."""
-    order: list[tuple[int, int]] = []
-    for row in range(n):
-        cols = range(n) if row % 2 == 0 else range(n - 1, -1, -1)
-        order += [(row, c) for c in cols]
-    return order
+# the classes whose tiles hold the challenge situations (passages < 2 m, dense clutter)
+CHALLENGE_CLASSES: tuple[str, ...] = ("building", "corridor", "clutter")
+DENSITY_RANGE = (0.7, 1.35)  # per-world factor on trees and scattered objects
+# clutter is only ever made denser: below the default a patch stops being dense enough
+CLUTTER_DENSITY_RANGE = (1.5, 2.0)
+
+
+def layout(cfg: SimConfig, rng: np.random.Generator) -> list[tuple[str, tuple[int, int]]]:
+    """The world's tiles as (class, (row, col)), the open start tile first.
+
+    The start cell is random; the challenge classes go, in random order but a narrow
+    passage first, on random cells within two tiles of it (nearest first); the other
+    required classes and a
+    per-world mix of fill classes take the remaining cells at random.
+    """
+    n = int(cfg.world_size_m // cfg.tile_m)
+    cells = [(r, c) for r in range(n) for c in range(n)]
+    start = cells[int(rng.integers(len(cells)))]
+    rest = [c for c in cells if c != start]
+    rng.shuffle(rest)  # type: ignore[arg-type]
+
+    def ring(c: tuple[int, int]) -> int:
+        return max(abs(c[0] - start[0]), abs(c[1] - start[1]))
+
+    near = sorted(rest, key=ring)  # stable: random order within each ring
+    # the nearest of them holds a passage narrower than 2 m (building or corridor)
+    narrow = str(rng.choice(["building", "corridor"]))
+    challenge = [k for k in CHALLENGE_CLASSES if k != narrow]
+    rng.shuffle(challenge)
+    challenge.insert(0, narrow)
+    placed: dict[tuple[int, int], str] = {start: "open"}
+    for kind, cell in zip(challenge, near, strict=False):
+        placed[cell] = kind
+    free = [c for c in rest if c not in placed]
+    others = [k for k in FEATURE_CLASSES if k not in placed.values()]
+    for kind, cell in zip(others, free, strict=False):
+        placed[cell] = kind
+    free = [c for c in rest if c not in placed]
+    # how much of each fill class this world has is drawn per world as well
+    mix = rng.dirichlet(np.full(len(_FILL_CLASSES), 3.0))
+    for cell in free:
+        placed[cell] = str(_FILL_CLASSES[int(rng.choice(len(_FILL_CLASSES), p=mix))])
+    return [("open", start)] + [(placed[c], c) for c in cells if c != start]
 
 
 def generate_world(cfg: SimConfig, index: int) -> World:
@@ -483,26 +539,23 @@ def generate_world(cfg: SimConfig, index: int) -> World:
         hi=np.zeros((n_cells, n_cells), dtype=np.float32),
         material=np.zeros((n_cells, n_cells), dtype=np.uint8),
     )
+    # this world's object densities
+    dens = rng.uniform(*DENSITY_RANGE, size=2)
+    wcfg = dataclasses.replace(
+        cfg,
+        trees_per_grove=max(round(cfg.trees_per_grove * dens[0]), 4),
+        scatter_objects=max(round(cfg.scatter_objects * dens[1]), 4),
+        clutter_objects=round(cfg.clutter_objects * rng.uniform(*CLUTTER_DENSITY_RANGE)),
+    )
     canvas = _Canvas(world)
     n_tiles = int(cfg.world_size_m // cfg.tile_m)
-    order = tour_order(n_tiles)
-    # the required classes come first along the tour, so even a short drive sees them all:
-    # the drive starts in an open field, and the narrow ones come right after
-    narrow = ["building", "corridor"]
-    rest = [k for k in FEATURE_CLASSES[1:] if k not in narrow]
-    rng.shuffle(narrow)
-    rng.shuffle(rest)
-    kinds = ["open", *narrow, *rest]
-    kinds += [str(k) for k in rng.choice(_FILL_CLASSES, size=max(len(order) - len(kinds), 0))]
     margin = (cfg.world_size_m - n_tiles * cfg.tile_m) / 2
-    for pos, ((row, col), kind) in enumerate(zip(order, kinds, strict=False)):
+    for kind, (row, col) in layout(cfg, rng):
         center = np.array([margin + (col + 0.5) * cfg.tile_m, margin + (row + 0.5) * cfg.tile_m])
-        # point the tile's west -> east gates at the next tile of the tour
-        nxt = order[min(pos + 1, len(order) - 1)]
-        step = (nxt[1] - col, nxt[0] - row) if nxt != (row, col) else (1, 0)
-        turns = {(1, 0): 0, (0, 1): 1, (-1, 0): 2, (0, -1): 3}[step]
-        tile = _Tile(canvas, center, turns, rng)
-        gates = _BUILDERS[kind](world, tile, cfg)
+        # each tile's gates run along a random one of the four directions
+        tile = _Tile(canvas, center, int(rng.integers(4)), rng)
+        gates = _BUILDERS[kind](world, tile, wcfg)
         world.tiles.append(kind)
         world.gates.append([tile.to_world(g) for g in gates])
+        world.tile_cells.append((row, col))
     return world

@@ -64,7 +64,9 @@ def test_odometry_agrees_at_start_then_drifts(setup: tuple[World, Clearance, Rou
     assert (d.odom_x[0], d.odom_y[0], d.odom_yaw[0]) == (0.0, 0.0, 0.0)
     err = np.hypot(x - d.odom_x, y - d.odom_y)
     assert err[: int(CFG.odom_hz)].max() < 0.05
-    assert 0.2 < err[-1] < 6.0  # realistic drift over a few minutes
+    # realistic drift over a few minutes (the maximum: a wander that comes back near its
+    # start takes the scale error back with it)
+    assert 0.2 < float(err.max()) < 6.0
 
 
 def test_drive_is_deterministic_and_drift_follows_its_params() -> None:
