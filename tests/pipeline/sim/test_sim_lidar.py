@@ -162,3 +162,135 @@ def test_noise_and_dropout_follow_the_config() -> None:
     lo_b = rb[b["ring"] == 0]
     assert float(np.std(lo_a)) < 1e-4
     assert 0.01 < float(np.std(lo_b)) < 0.03
+
+
+def _flat_world(n: int = 400, res: float = 0.1) -> World:
+    return World(
+        origin=np.zeros(2),
+        resolution=res,
+        ground=np.zeros((n, n), dtype=np.float32),
+        lo=np.zeros((n, n), dtype=np.float32),
+        hi=np.zeros((n, n), dtype=np.float32),
+        material=np.zeros((n, n), dtype=np.uint8),
+    )
+
+
+def _rot_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Rz(yaw) Ry(pitch) Rx(roll): the ZYX Euler convention of the ground truth."""
+    cy, sy, cp, sp, cr, sr = (f(a) for a in (yaw, pitch, roll) for f in (np.cos, np.sin))
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def _beams(lidar: Lidar, p: np.ndarray) -> np.ndarray:
+    """The nominal sensor-frame unit direction of each point's beam (from its ring and time)."""
+    col = np.round(p["time"].astype(np.float64) * EXACT.rate_hz * lidar.n_cols).astype(int)
+    az = -2 * np.pi * col / lidar.n_cols
+    el = lidar.el[p["ring"].astype(int)]
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+
+
+@pytest.mark.parametrize(
+    ("pitch_deg", "roll_deg", "yaw_deg"),
+    [(3.0, 0.0, 0.0), (-3.0, 0.0, 0.0), (0.0, 3.0, 0.0), (2.0, -3.0, 20.0)],
+)
+def test_tilted_sensor_ranges_are_exact_against_a_wall_and_the_ground(
+    pitch_deg: float, roll_deg: float, yaw_deg: float
+) -> None:
+    """Every return of a tilted sensor lies where the true 3-D ray meets the wall or the ground.
+
+    The sensor sits level on the base at (lidar_x, 0, lidar_height); the base is tilted by
+    ZYX Euler angles. Each point must be its beam's nominal direction times the true range
+    (rigid), and that range must be the exact distance along the world ray to the first of
+    the ground plane z = 0 and the wall face x = 20 m (0 <= z <= 3 m).
+    """
+    lidar = Lidar(_wall_world(), EXACT)
+    yaw, pitch, roll = np.radians([yaw_deg, pitch_deg, roll_deg])
+    base = np.array([10.0, 20.0, 0.0])
+    poses = np.tile([*base, yaw, pitch, roll], (lidar.n_cols, 1))
+    p = lidar.sweep(poses, np.random.default_rng(0)).points
+    xyz = np.stack([p["x"], p["y"], p["z"]], axis=1).astype(np.float64)
+    rng3 = np.linalg.norm(xyz, axis=1)
+    d_s = _beams(lidar, p)
+    # rigid: each point lies on its own nominal beam
+    np.testing.assert_allclose(xyz, rng3[:, None] * d_s, atol=1e-4)
+
+    rot = _rot_zyx(float(yaw), float(pitch), float(roll))
+    o = base + rot @ np.array([EXACT.lidar_x_m, 0.0, EXACT.lidar_height_m])
+    # every beam of the sweep, hit or not
+    beams = np.zeros(lidar.n_cols * 16, dtype=p.dtype)
+    beams["time"] = np.repeat(np.arange(lidar.n_cols) / lidar.n_cols / EXACT.rate_hz, 16)
+    beams["ring"] = np.tile(np.arange(16), lidar.n_cols)
+    d_w = _beams(lidar, beams) @ rot.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ground = np.where(d_w[:, 2] < 0, -o[2] / d_w[:, 2], np.inf)
+        t_wall = np.where(d_w[:, 0] > 0, (WALL_X - o[0]) / d_w[:, 0], np.inf)
+    at_wall = o + np.where(np.isfinite(t_wall), t_wall, 0.0)[:, None] * d_w
+    off = np.abs(at_wall[:, 1] - 20.0)
+    # the face spans 0 <= z <= 3 m and |y - 20| <= 19.5 m; leave out beams that graze its edges
+    meets = np.isfinite(t_wall) & (at_wall[:, 2] > 0.05) & (at_wall[:, 2] < WALL_TOP - 0.05)
+    meets &= off < 19.4
+    misses = ~np.isfinite(t_wall) | (at_wall[:, 2] > WALL_TOP + 0.05) | (off > 19.6)
+    misses |= at_wall[:, 2] < -0.05
+    expected = np.where(meets, np.minimum(t_wall, t_ground), t_ground)
+    clear = meets | misses
+    # a return exactly for the beams whose true range lies within the sensor's limits
+    seen = (expected >= EXACT.min_range_m) & (expected <= EXACT.max_range_m)
+    beam_id = np.round(p["time"] * EXACT.rate_hz * lidar.n_cols).astype(int) * 16 + p["ring"]
+    returned = np.zeros(len(beams), dtype=bool)
+    returned[beam_id] = True
+    assert np.array_equal(returned[clear], seen[clear])
+    assert (clear & meets & (t_wall < t_ground)).sum() > 1000
+    assert (clear & ~meets & seen).sum() > 1000
+    ok = clear[beam_id]
+    err = np.abs(rng3[ok] - expected[beam_id[ok]])
+    assert float(err.max()) < 0.01, float(err.max())
+
+
+def test_level_sensor_over_flat_ground_sees_each_ring_at_its_distance() -> None:
+    lidar = Lidar(_flat_world(), EXACT)
+    p = lidar.sweep(_static_poses(lidar, 20.0, 20.0, 0.0), np.random.default_rng(0)).points
+    h = EXACT.lidar_height_m
+    down = np.flatnonzero(lidar.el < 0)
+    # every downward ring returns in every column, upward rings see only sky
+    assert set(np.unique(p["ring"])) == set(down)
+    for k in down:
+        q = p[p["ring"] == k]
+        assert len(q) == lidar.n_cols
+        el = float(lidar.el[k])
+        rng3 = np.sqrt(q["x"].astype(np.float64) ** 2 + q["y"] ** 2 + q["z"] ** 2)
+        np.testing.assert_allclose(rng3, h / np.sin(-el), rtol=1e-5)
+        np.testing.assert_allclose(np.hypot(q["x"], q["y"]), h / np.tan(-el), rtol=1e-5)
+        np.testing.assert_allclose(q["z"], -h, atol=1e-5)
+
+
+def test_under_a_roof_the_underside_and_the_far_wall_are_at_the_right_range() -> None:
+    """Rays under an overhang (which may stride under it) meet its underside exactly."""
+    w = _wall_world()
+    roof_lo, roof_hi = 2.5, 2.75
+    ix = int(WALL_X / w.resolution)
+    w.lo[5:-5, 5:ix] = roof_lo
+    w.hi[5:-5, 5:ix] = roof_hi
+    w.material[5:-5, 5:ix] = Material.BUILDING
+    lidar = Lidar(w, EXACT)
+    pitch = np.radians(2.0)
+    base = np.array([10.0, 20.0, 0.0])
+    poses = np.tile([*base, 0.0, pitch, 0.0], (lidar.n_cols, 1))
+    p = lidar.sweep(poses, np.random.default_rng(0)).points
+    rng3 = np.sqrt(p["x"].astype(np.float64) ** 2 + p["y"] ** 2 + p["z"] ** 2)
+    rot = _rot_zyx(0.0, float(pitch), 0.0)
+    o = base + rot @ np.array([EXACT.lidar_x_m, 0.0, EXACT.lidar_height_m])
+    d_w = _beams(lidar, p) @ rot.T
+    # beams towards the wall (within 30 deg of +x): the roof, the wall or the ground
+    ahead = d_w[:, 0] > np.cos(np.radians(30.0)) * np.hypot(d_w[:, 0], d_w[:, 1])
+    with np.errstate(divide="ignore"):
+        t_roof = np.where(d_w[:, 2] > 0, (roof_lo - o[2]) / d_w[:, 2], np.inf)
+        t_ground = np.where(d_w[:, 2] < 0, -o[2] / d_w[:, 2], np.inf)
+    t_wall = (WALL_X - o[0]) / d_w[:, 0]
+    expected = np.minimum(np.minimum(t_roof, t_ground), t_wall)
+    roof_hits = ahead & (t_roof < t_wall)
+    assert roof_hits.sum() > 500 and (ahead & (t_wall < np.minimum(t_roof, t_ground))).sum() > 500
+    np.testing.assert_allclose(rng3[ahead], expected[ahead], atol=1e-3)
+    assert np.all(p["intensity"][roof_hits] > 40)  # building, not ground
