@@ -9,7 +9,22 @@ the batch. DataLoader workers fork after the read and share the buffers copy-on-
 
 Point caps are deterministic: when a cloud holds more points than ``max_points``, the kept
 subset is drawn by an RNG seeded from the sample id (crc32), so every worker, epoch and
-machine sees the same points for the same sample.
+machine sees the same points for the same sample. The cap keeps obstacle points first (up
+to ``obstacle_share`` of it): a cloud is mostly ground, and a uniform cap thins out the
+few points a planner must avoid.
+
+Every point carries its height above the cloud's own ground estimate (``points_hag``)
+and whether it lies in the obstacle band (``points_obst``), computed on the whole cloud
+before the cap with the metrics' code (:func:`pipeline.geometry.obstacles.
+height_above_ground`), so the encoder sees obstacles exactly as PCR counts them, and the
+same points at training and at evaluation (``max_points`` is the training run's in both;
+only the loss/metric obstacle set ``obstacles`` differs: capped for L_coll, whole for
+the metrics).
+
+Augmentation (train part only, ``augment``): a random rotation about the robot by up to
+``augment_yaw_deg`` and, with probability one half, a mirror about the x axis (the angular
+velocity flips sign). Both map an A* label to the A* label of the moved scene, since the
+labels are planned on the scene alone.
 """
 
 from __future__ import annotations
@@ -27,8 +42,9 @@ import torch
 from torch.utils.data import Dataset
 
 from drift.errors import DataError, DataNotFoundError
-from drift.metrics import MetricsConfig, obstacle_mask
+from drift.metrics import MetricsConfig
 from drift.models.base import HORIZON, VEL_FRAMES
+from pipeline.geometry.obstacles import height_above_ground
 from schemas import check_version
 
 if TYPE_CHECKING:
@@ -53,8 +69,12 @@ class DataConfig:
         val_fraction: share of the train split held out for validation (by sample_id hash).
         cache: keep each sample's capped points and obstacle points in memory after its
             first read (the obstacle band's ground estimate is most of a sample's cost);
-            about ``12 * (max_points + max_obstacles)`` bytes per sample and per loader
+            about ``17 * max_points + 12 * max_obstacles`` bytes per sample and per loader
             worker, so turn it off for datasets that do not fit.
+        obstacle_share: the point cap keeps obstacle points first, up to this share of it.
+        augment: rotate and mirror training rows (never validation or evaluation rows).
+        augment_yaw_deg: rotations are uniform in [-augment_yaw_deg, augment_yaw_deg].
+        augment_mirror: mirror half of the training rows about the x axis.
     """
 
     max_points: int = 4096
@@ -63,6 +83,10 @@ class DataConfig:
     obstacle_z_max: float = 1.5
     val_fraction: float = 0.1
     cache: bool = True
+    obstacle_share: float = 0.5
+    augment: bool = False
+    augment_yaw_deg: float = 180.0
+    augment_mirror: bool = True
 
 
 def _channel_stats(entry: Any, channels: int, key: str) -> np.ndarray:
@@ -232,6 +256,84 @@ def subsample_indices(n: int, cap: int | None, sample_id: str, salt: int) -> np.
     return np.sort(rng.choice(n, size=cap, replace=False))
 
 
+def priority_indices(
+    priority: np.ndarray, cap: int | None, share: float, sample_id: str, salt: int
+) -> np.ndarray | None:
+    """Sorted indices of a deterministic ``cap``-subset that keeps ``priority`` points first.
+
+    Priority points fill up to ``share`` of the cap (all of it when the others run
+    short), the others the rest; each part is drawn by an RNG seeded from the sample id.
+    None: keep all.
+    """
+    n = len(priority)
+    if cap is None or n <= cap:
+        return None
+    rng = np.random.default_rng(zlib.crc32(sample_id.encode()) + salt)
+    first, rest = np.flatnonzero(priority), np.flatnonzero(~priority)
+    k_first = min(len(first), round(cap * share))
+    k_rest = min(len(rest), cap - k_first)
+    k_first = min(len(first), cap - k_rest)
+    pick = np.concatenate(
+        [
+            rng.choice(first, size=k_first, replace=False),
+            rng.choice(rest, size=k_rest, replace=False),
+        ]
+    )
+    return np.sort(pick)
+
+
+def scene_arrays(
+    xyz: np.ndarray, frame: np.ndarray, sid: str, cfg: DataConfig
+) -> dict[str, np.ndarray]:
+    """One sample's model inputs from its whole cloud (see the module docstring).
+
+    Returns ``points`` (≤ max_points, obstacles first), ``points_frame``, ``points_hag``
+    (height above the cloud's ground), ``points_obst`` (in the obstacle band) and
+    ``obstacles`` (the band's points, capped at ``max_obstacles``: L_coll's set; all of
+    them when the cap is None: the metrics' set).
+    """
+    xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
+    band = MetricsConfig(obstacle_z_min=cfg.obstacle_z_min, obstacle_z_max=cfg.obstacle_z_max)
+    hag = height_above_ground(xyz, band.ground_cell_m, band.ground_window_cells).astype(np.float32)
+    is_obst = (hag >= band.obstacle_z_min) & (hag <= band.obstacle_z_max)
+    obst = xyz[is_obst]
+    keep_o = subsample_indices(len(obst), cfg.max_obstacles, sid, 1)
+    if keep_o is not None:
+        obst = obst[keep_o]
+    keep = priority_indices(is_obst, cfg.max_points, cfg.obstacle_share, sid, 0)
+    if keep is not None:
+        xyz, frame, hag, is_obst = xyz[keep], frame[keep], hag[keep], is_obst[keep]
+    return {
+        "points": xyz,
+        "points_frame": frame,
+        "points_hag": hag,
+        "points_obst": is_obst,
+        "obstacles": obst,
+    }
+
+
+def augment_row(row: dict[str, Any], rng: np.random.Generator, cfg: DataConfig) -> dict[str, Any]:
+    """A rotated (and maybe mirrored) copy of one row: every xy about the robot's origin."""
+    yaw = float(np.deg2rad(rng.uniform(-cfg.augment_yaw_deg, cfg.augment_yaw_deg)))
+    mirror = bool(cfg.augment_mirror and rng.random() < 0.5)
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.array([[c, -s], [s, c]], dtype=np.float32)
+    if mirror:
+        rot = rot @ np.diag([1.0, -1.0]).astype(np.float32)
+    out = dict(row)
+    for key in ("points", "obstacles"):
+        pts = np.array(row[key], dtype=np.float32, copy=True)
+        pts[:, :2] = pts[:, :2] @ rot.T
+        out[key] = pts
+    for key in ("goal", "goal_far", "traj"):
+        out[key] = (np.asarray(row[key], dtype=np.float32) @ rot.T).astype(np.float32)
+    if mirror:
+        vel = np.array(row["vel_hist"], dtype=np.float32, copy=True)
+        vel[:, 1] = -vel[:, 1]
+        out["vel_hist"] = vel
+    return out
+
+
 class ShardDataset(Dataset[dict[str, Any]]):
     """Rows of one split (optionally its train or validation part) as numpy dicts.
 
@@ -270,7 +372,10 @@ class ShardDataset(Dataset[dict[str, Any]]):
                 if is_validation(self.shards[s].sample_id[r], self.cfg.val_fraction) == want_val
             ]
         self.index = np.asarray(index, dtype=np.int64).reshape(-1, 2)
-        self._clouds: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._clouds: dict[int, dict[str, np.ndarray]] = {}
+        # augmentation: training rows only, from a generator the caller may reseed
+        self.augment = bool(self.cfg.augment and part == "train")
+        self.rng = np.random.default_rng(0)
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
@@ -284,39 +389,22 @@ class ShardDataset(Dataset[dict[str, Any]]):
         sid = sh.sample_id[r]
         cloud = self._clouds.get(i)
         if cloud is None:
-            cloud = _capped_cloud(sh, r, sid, self.cfg)
+            xyz = sh.xyz[sh.xyz_off[r] : sh.xyz_off[r + 1]].reshape(-1, 3)
+            frame = sh.frame[sh.frame_off[r] : sh.frame_off[r + 1]]
+            cloud = scene_arrays(xyz, frame, sid, self.cfg)
             if self.cfg.cache:
                 self._clouds[i] = cloud
-        xyz, frame, obst = cloud
-        return {
+        row = {
             "sample_id": sid,
             "stamp_ns": int(sh.stamp_ns[r]),
-            "points": xyz,
-            "points_frame": frame,
-            "obstacles": obst,
+            **cloud,
             "vel_hist": sh.vel[r].reshape(VEL_FRAMES, 2),
             "goal": sh.goal[r],
             "goal_far": sh.goal_far[r],
             "traj": sh.traj[r].reshape(HORIZON, 2),
             "challenge": bool(sh.challenge[r]),
         }
-
-
-def _capped_cloud(
-    sh: _Shard, r: int, sid: str, cfg: DataConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One row's points, their frame index and its obstacle points, capped (seeded by id)."""
-    xyz = sh.xyz[sh.xyz_off[r] : sh.xyz_off[r + 1]].reshape(-1, 3)
-    frame = sh.frame[sh.frame_off[r] : sh.frame_off[r + 1]]
-    band = MetricsConfig(obstacle_z_min=cfg.obstacle_z_min, obstacle_z_max=cfg.obstacle_z_max)
-    obst = xyz[obstacle_mask(xyz, band)]
-    keep = subsample_indices(len(xyz), cfg.max_points, sid, 0)
-    if keep is not None:
-        xyz, frame = xyz[keep], frame[keep]
-    keep_o = subsample_indices(len(obst), cfg.max_obstacles, sid, 1)
-    if keep_o is not None:
-        obst = obst[keep_o]
-    return xyz, frame, obst
+        return augment_row(row, self.rng, self.cfg) if self.augment else row
 
 
 def _pad(arrays: Sequence[np.ndarray], width: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -337,11 +425,15 @@ def collate(rows: Sequence[dict[str, Any]]) -> Batch:
     """
     pts, pmask = _pad([r["points"] for r in rows], 3)
     frame, _ = _pad([r["points_frame"].astype(np.float32) for r in rows], 1)
+    hag, _ = _pad([np.asarray(r["points_hag"], np.float32) for r in rows], 1)
+    is_obst, _ = _pad([np.asarray(r["points_obst"], np.float32) for r in rows], 1)
     obst, omask = _pad([r["obstacles"] for r in rows], 3)
     return {
         "points": pts,
         "points_mask": pmask,
         "points_frame": frame[..., 0].to(torch.int64),
+        "points_hag": hag[..., 0],
+        "points_obst": is_obst[..., 0] > 0.5,
         "obstacles": obst,
         "obstacles_mask": omask,
         "vel_hist": torch.from_numpy(np.stack([r["vel_hist"] for r in rows]).astype(np.float32)),
@@ -357,8 +449,14 @@ def collate_with_ids(rows: Sequence[dict[str, Any]]) -> tuple[Batch, list[str]]:
 
 
 def seed_worker(worker_id: int) -> None:
-    """DataLoader ``worker_init_fn``: numpy seeded from torch's per-worker seed."""
-    np.random.seed(torch.initial_seed() % 2**32)
+    """DataLoader ``worker_init_fn``: numpy and the dataset's augmentation generator seeded
+    from torch's per-worker seed (each worker a different stream)."""
+    seed = torch.initial_seed() % 2**32
+    np.random.seed(seed)
+    info = torch.utils.data.get_worker_info()
+    ds = getattr(info, "dataset", None)
+    if isinstance(ds, ShardDataset):
+        ds.rng = np.random.default_rng(seed)
 
 
 def batch_to(batch: Batch, device: torch.device | str) -> Batch:

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
-from drift.data import DataConfig, subsample_indices
+from drift.data import DataConfig, scene_arrays
 from drift.errors import DataError, DataNotFoundError
 from drift.models.base import HORIZON, VEL_FRAMES
 
@@ -201,18 +201,11 @@ def samples_from_extract(
         vel = np.stack([np.interp(vt, ot, o["vx"]), np.interp(vt, ot, o["wz"])], 1)
         stamp = int(st[kept[j]])
         sid = f"{folder.name}-{stamp}"
-        z = pts[:, 2]
-        obst = pts[(z >= data.obstacle_z_min) & (z <= data.obstacle_z_max)]
-        cap = subsample_indices(len(pts), data.max_points, sid, 0)
-        if cap is not None:
-            pts, fr = pts[cap], fr[cap]
         rows.append(
             {
                 "sample_id": sid,
                 "stamp_ns": stamp,
-                "points": pts.astype(np.float32),
-                "points_frame": fr,
-                "obstacles": obst.astype(np.float32),
+                **scene_arrays(pts, fr, sid, data),
                 "vel_hist": vel.astype(np.float32),
                 "goal": traj[-1],
                 "goal_far": traj[-1],

@@ -1,10 +1,21 @@
 """Training losses of §IV-D, all on (B, M, 2) trajectories in metres unless noted.
 
-Every function returns the batch mean, so weights in params.yaml do not depend on B.
+Every function returns the batch mean, so weights in params.yaml do not depend on B; the
+auxiliary ones take optional per-sample weights ``w`` (B,) (DRIFT weights them by the
+noise level, ``LossWeights.aux_t_power``), and then return mean(w · value).
+
+L_coll departs from the paper's waypoint-only form (docs/DECISIONS.md): PCR checks the
+path every 5 cm, and 16 waypoints about 1 m apart let a plan cut through a post between
+two of them at zero loss. Here the path (origin prepended) is densified every
+``coll_step_m`` and each point pays the squared hinge of ``r_safe`` minus its distance to
+the nearest obstacle point, summed along the path and scaled by the step: a line
+integral of the violation, so the gradient pushes every part of a segment that runs
+through an obstacle, with ``r_safe`` beyond the metric's radius as a margin.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -24,9 +35,14 @@ class LossWeights:
         coll: weight of L_coll in stage 1.
         stage2_smooth_mult: stage-2 multiplier of λ_smooth.
         stage2_coll_mult: stage-2 multiplier of λ_coll (paper: 3x).
-        r_safe: safety radius of L_coll, metres.
+        r_safe: safety radius of L_coll, metres (above ``metrics.collision_radius``: a
+            margin).
         dtw_gamma: soft-DTW temperature.
         xi: ξ of L_smooth's denominator.
+        coll_step_m: L_coll densifies the path every this many metres (None: waypoints
+            only, the paper's form).
+        aux_t_power: DRIFT weights imit/smooth/coll of a row by ᾱ_t to this power (0: the
+            paper's equal weights).
     """
 
     simple: float = 1.0
@@ -38,6 +54,8 @@ class LossWeights:
     r_safe: float = 0.3
     dtw_gamma: float = 0.1
     xi: float = 1e-6
+    coll_step_m: float | None = 0.1
+    aux_t_power: float = 0.5
 
     def stage(self, stage: int) -> dict[str, float]:
         """Weights of curriculum ``stage`` 1 (imitation) or 2 (refinement)."""
@@ -55,13 +73,20 @@ def l_simple(x0_hat: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
     return ((x0_hat - x0) ** 2).mean()
 
 
-def hausdorff(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def _mean(values: torch.Tensor, w: torch.Tensor | None) -> torch.Tensor:
+    """Batch mean of per-sample ``values`` (B,), weighted by ``w`` (B,) when given."""
+    return values.mean() if w is None else (values * w).mean()
+
+
+def hausdorff(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
     """Symmetric Hausdorff distance between waypoint sets, mean over the batch."""
     d = torch.cdist(a, b)
-    return torch.maximum(d.amin(2).amax(1), d.amin(1).amax(1)).mean()
+    return _mean(torch.maximum(d.amin(2).amax(1), d.amin(1).amax(1)), w)
 
 
-def soft_dtw(a: torch.Tensor, b: torch.Tensor, gamma: float = 0.1) -> torch.Tensor:
+def soft_dtw(
+    a: torch.Tensor, b: torch.Tensor, gamma: float = 0.1, w: torch.Tensor | None = None
+) -> torch.Tensor:
     """Soft-DTW (Cuturi & Blondel 2017) on Euclidean point costs, mean over the batch.
 
     The DP runs over anti-diagonals (n + m − 1 steps), each vectorized over the batch and
@@ -88,42 +113,80 @@ def soft_dtw(a: torch.Tensor, b: torch.Tensor, gamma: float = 0.1) -> torch.Tens
         softmin = -gamma * torch.logsumexp(-stack / gamma, dim=0)
         cur = torch.where(valid.unsqueeze(0), c + softmin, torch.full_like(c, _BIG))
         prev2, prev1 = prev1, cur
-    return prev1[:, n].mean()
+    return _mean(prev1[:, n], w)
 
 
-def endpoint(traj: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+def endpoint(traj: torch.Tensor, goal: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
     """‖ŵ_M − g‖², mean over the batch."""
-    return ((traj[:, -1] - goal) ** 2).sum(-1).mean()
+    return _mean(((traj[:, -1] - goal) ** 2).sum(-1), w)
 
 
 def l_imit(
-    pred: torch.Tensor, gt: torch.Tensor, goal: torch.Tensor, gamma: float = 0.1
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    goal: torch.Tensor,
+    gamma: float = 0.1,
+    w: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_imit = Hausdorff + soft-DTW + endpoint (metres)."""
-    return hausdorff(pred, gt) + soft_dtw(pred, gt, gamma) + endpoint(pred, goal)
+    return hausdorff(pred, gt, w) + soft_dtw(pred, gt, gamma, w) + endpoint(pred, goal, w)
 
 
-def l_smooth(traj: torch.Tensor, xi: float = 1e-6) -> torch.Tensor:
+def l_smooth(traj: torch.Tensor, xi: float = 1e-6, w: torch.Tensor | None = None) -> torch.Tensor:
     """mean(1 − cos(v_i, v_{i+1})) over successive segment vectors (origin prepended)."""
     full = torch.cat([traj.new_zeros(traj.shape[0], 1, 2), traj], dim=1)
     v = full[:, 1:] - full[:, :-1]
     num = (v[:, :-1] * v[:, 1:]).sum(-1)
     den = v[:, :-1].norm(dim=-1) * v[:, 1:].norm(dim=-1) + xi
-    out: torch.Tensor = (1 - num / den).mean()
-    return out
+    return _mean((1 - num / den).mean(dim=1), w)
+
+
+def densify_path(traj: torch.Tensor, step_m: float, max_seg_m: float = 2.0) -> torch.Tensor:
+    """(B, M, 2) waypoints → (B, M·k + 1, 2) points along origin → w_1 → … → w_M.
+
+    Each segment gets the same ``k = ceil(max_seg_m / step_m)`` points (fixed shapes, so
+    it batches): for the ~1 m segments of a 15 m label that is one point per
+    ``step_m / 2``; differentiable in the waypoints.
+    """
+    full = torch.cat([traj.new_zeros(traj.shape[0], 1, 2), traj], dim=1)
+    k = max(1, math.ceil(max_seg_m / step_m))
+    s = torch.arange(k, device=traj.device, dtype=traj.dtype) / k  # [0, 1)
+    a, b = full[:, :-1], full[:, 1:]
+    pts = a.unsqueeze(2) + s.view(1, 1, k, 1) * (b - a).unsqueeze(2)  # B, M, k, 2
+    return torch.cat([pts.flatten(1, 2), full[:, -1:]], dim=1)
 
 
 def l_coll(
-    traj: torch.Tensor, obstacles: torch.Tensor, mask: torch.Tensor, r_safe: float = 0.3
+    traj: torch.Tensor,
+    obstacles: torch.Tensor,
+    mask: torch.Tensor,
+    r_safe: float = 0.3,
+    step_m: float | None = None,
+    w: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Σ_{i,j} max(0, r_safe − ‖w_i − o_j‖)² over the real obstacle points, mean over B.
+    """Collision loss, mean over B (module docstring).
+
+    With ``step_m`` None, the paper's Σ_{i,j} max(0, r_safe − ‖w_i − o_j‖)² over the
+    waypoints and every real obstacle point. With ``step_m``, Σ_p max(0, r_safe − d_p)² ·
+    Δs over points p of the densified path, d_p the distance to the nearest real
+    obstacle point and Δs the spacing between path points.
 
     Args:
         traj: (B, M, 2) waypoints.
         obstacles: (B, K, 3) obstacle points (only x, y are used: the plan is planar).
         mask: (B, K) bool, True for real points.
         r_safe: safety radius in metres.
+        step_m: densification step (None: waypoints only).
+        w: optional (B,) per-sample weights.
     """
-    d = torch.cdist(traj, obstacles[..., :2])  # B, M, K
-    hinge = (r_safe - d).clamp_min(0.0) ** 2
-    return (hinge * mask.unsqueeze(1)).sum(dim=(1, 2)).mean()
+    if step_m is None:
+        d = torch.cdist(traj, obstacles[..., :2])  # B, M, K
+        hinge = (r_safe - d).clamp_min(0.0) ** 2
+        return _mean((hinge * mask.unsqueeze(1)).sum(dim=(1, 2)), w)
+    pts = densify_path(traj, step_m)
+    d = torch.cdist(pts, obstacles[..., :2]).masked_fill(~mask.unsqueeze(1), float("inf"))
+    nearest = d.amin(dim=2) if d.shape[2] else pts.new_full(pts.shape[:2], float("inf"))
+    hinge = (r_safe - nearest).clamp_min(0.0) ** 2
+    seg = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)
+    ds = torch.cat([seg, seg[:, -1:]], dim=1).detach()
+    return _mean((hinge * ds).sum(dim=1), w)

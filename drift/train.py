@@ -228,7 +228,8 @@ def train(
     out = Path(out)
     stats = load_stats(shards)
     train_ds = ShardDataset(shards, "train", cfg.data, part="train")
-    val_cfg = dataclasses.replace(cfg.data, max_obstacles=None)
+    train_ds.rng = np.random.default_rng(cfg.seed)
+    val_cfg = dataclasses.replace(cfg.data, max_obstacles=None, augment=False)
     val_ds = ShardDataset(shards, "train", val_cfg, part="val", share=train_ds)
     if len(train_ds) == 0:
         raise DataError(f"{shards}: the train split has no rows outside the validation hold-out")

@@ -90,7 +90,7 @@ class BaselineConfig:
     loss: LossWeights = field(default_factory=LossWeights)
     aux_losses: bool = True
     goal_dim: int = 64
-    target_anchor: bool = True
+    target_anchor: bool = False
 
 
 class BaselinePlanner(Planner):
@@ -167,7 +167,9 @@ class BaselinePlanner(Planner):
         if self.cfg.aux_losses:
             out["imit"] = L.l_imit(pred, batch["traj"], batch["goal"], lw.dtw_gamma)
             out["smooth"] = L.l_smooth(pred, lw.xi)
-            out["coll"] = L.l_coll(pred, batch["obstacles"], batch["obstacles_mask"], lw.r_safe)
+            out["coll"] = L.l_coll(
+                pred, batch["obstacles"], batch["obstacles_mask"], lw.r_safe, lw.coll_step_m
+            )
             for key in ("imit", "smooth", "coll"):
                 total = total + w.get(key, 0.0) * out[key]
         for key, (value, weight) in (extra or {}).items():

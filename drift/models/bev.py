@@ -59,12 +59,20 @@ class BEVConfig:
     height_scale_m: float = 2.0
 
 
-def rasterize(points: torch.Tensor, mask: torch.Tensor, cfg: BEVConfig) -> torch.Tensor:
+def rasterize(
+    points: torch.Tensor,
+    mask: torch.Tensor,
+    cfg: BEVConfig,
+    hag: torch.Tensor | None = None,
+    is_obst: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Batched BEV raster of a padded cloud: (B, N, 3) → (B, 4, cells, cells).
 
     Row index = x cell, column index = y cell, both increasing with the coordinate.
     Points outside the grid or masked out are dropped. One scatter per channel, no
-    per-point loop.
+    per-point loop. With ``hag`` (height above the cloud's ground) and ``is_obst`` (the
+    metrics' obstacle band, :mod:`drift.data`), the band channel and the heights are
+    measured above the ground, as PCR counts obstacles; without them, in base_link z.
     """
     b, n, _ = points.shape
     g = cfg.cells
@@ -73,8 +81,11 @@ def rasterize(points: torch.Tensor, mask: torch.Tensor, cfg: BEVConfig) -> torch
     inside = mask & (ij >= 0).all(-1) & (ij < g).all(-1)
     bidx = torch.arange(b, device=points.device).unsqueeze(1).expand(b, n)
     flat = (bidx * g * g + ij[..., 0] * g + ij[..., 1])[inside]
-    z = points[..., 2][inside]
-    band = ((z >= cfg.obstacle_z_min) & (z <= cfg.obstacle_z_max)).to(points.dtype)
+    z = (points[..., 2] if hag is None else hag)[inside]
+    if is_obst is None:
+        band = ((z >= cfg.obstacle_z_min) & (z <= cfg.obstacle_z_max)).to(points.dtype)
+    else:
+        band = is_obst[inside].to(points.dtype)
     size = b * g * g
     count = points.new_zeros(size).index_add_(0, flat, torch.ones_like(z))
     obst = points.new_zeros(size).index_add_(0, flat, band)
@@ -151,7 +162,13 @@ class BEVEncoder(SceneEncoder):
         self.register_buffer("centres", cell_centres(cfg, 1, torch.device("cpu")), persistent=False)
 
     def forward(self, batch: Batch) -> SceneEncoding:
-        grid = rasterize(batch["points"], batch["points_mask"], self.cfg)
+        grid = rasterize(
+            batch["points"],
+            batch["points_mask"],
+            self.cfg,
+            batch.get("points_hag"),
+            batch.get("points_obst"),
+        )
         f0 = self.down0(grid)  # B,h,G,G
         f1 = self.down1(self.pool(f0))  # B,2h,G/2,G/2
         mid = self.mid(self.pool(f1))  # B,4h,G/4,G/4

@@ -60,7 +60,7 @@ class DriftConfig:
     #: the denoiser's output is added to the straight line origin → goal, so it predicts
     #: the deviation from that line (False: the paper's plain MLP_out(h_m)); it wraps any
     #: denoiser, so the ablations keep it and isolate only what they remove
-    target_anchor: bool = True
+    target_anchor: bool = False
 
 
 def _sub(cls: type[Any], values: dict[str, Any] | None) -> Any:
@@ -78,7 +78,7 @@ def drift_config(config: dict[str, Any]) -> DriftConfig:
         bev=dict(config.get("bev") or {}),
         unet=dict(config.get("unet") or {}),
         ablate=config.get("ablate"),
-        target_anchor=bool(config.get("target_anchor", True)),
+        target_anchor=bool(config.get("target_anchor", False)),
     )
 
 
@@ -161,11 +161,27 @@ class DriftPlanner(Planner):
         s = torch.arange(1, HORIZON + 1, device=c_target.device, dtype=c_target.dtype) / HORIZON
         return origin.unsqueeze(1) + s.view(1, HORIZON, 1) * (c_target - origin).unsqueeze(1)
 
+    @property
+    def self_conditioned(self) -> bool:
+        return bool(getattr(self.denoiser, "self_conditioned", False))
+
     def predict_x0(
-        self, x_t: torch.Tensor, t: torch.Tensor, enc: SceneEncoding, c_target: torch.Tensor
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        enc: SceneEncoding,
+        c_target: torch.Tensor,
+        x0_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """The denoiser's x0 (normalized), on the goal line when ``target_anchor`` is set."""
-        x0: torch.Tensor = self.denoiser(x_t, t, enc, c_target)
+        """The denoiser's x0 (normalized), on the goal line when ``target_anchor`` is set.
+
+        A self-conditioned denoiser also gets ``x0_prev`` (default: the straight line).
+        """
+        if self.self_conditioned:
+            prev = self.anchor(c_target) if x0_prev is None else x0_prev
+            x0: torch.Tensor = self.denoiser(x_t, t, enc, c_target, x0_prev=prev)
+        else:
+            x0 = self.denoiser(x_t, t, enc, c_target)
         if self.cfg.target_anchor:
             x0 = x0 + self.anchor(c_target)
         return x0
@@ -183,13 +199,28 @@ class DriftPlanner(Planner):
         b = x0.shape[0]
         t = self.diffusion.sample_t(b, x0.device)
         x_t = self.diffusion.q_sample(x0, t, torch.randn_like(x0))
-        x0_hat = self.predict_x0(x_t, t, enc, c_target)
+        prev = None
+        if self.self_conditioned:
+            # half the rows see the straight line as their estimate, half a first pass's
+            # own (detached) prediction, as at sampling time after the first step
+            line = self.anchor(c_target)
+            with torch.no_grad():
+                first = self.predict_x0(x_t, t, enc, c_target, line).clamp(
+                    -self.diffusion.clip, self.diffusion.clip
+                )
+            use = torch.rand(b, 1, 1, device=x0.device) < 0.5
+            prev = torch.where(use, first, line)
+        x0_hat = self.predict_x0(x_t, t, enc, c_target, prev)
         pred = norm.traj_to_metres(x0_hat)
+        # the auxiliary losses judge a plan; at high noise x0_hat is a guess, and pulling
+        # each guess onto the mean plan teaches the denoiser to ignore x_t
+        aux_w = self.diffusion.alpha_bar[t] ** lw.aux_t_power
+        obst, omask = batch["obstacles"], batch["obstacles_mask"]
         out = {
             "simple": L.l_simple(x0_hat, x0),
-            "imit": L.l_imit(pred, batch["traj"], batch["goal"], lw.dtw_gamma),
-            "smooth": L.l_smooth(pred, lw.xi),
-            "coll": L.l_coll(pred, batch["obstacles"], batch["obstacles_mask"], lw.r_safe),
+            "imit": L.l_imit(pred, batch["traj"], batch["goal"], lw.dtw_gamma, aux_w),
+            "smooth": L.l_smooth(pred, lw.xi, aux_w),
+            "coll": L.l_coll(pred, obst, omask, lw.r_safe, lw.coll_step_m, aux_w),
         }
         out["loss"] = sum((w.get(k, 0.0) * v for k, v in out.items()), x0.new_zeros(()))
         return out
@@ -208,8 +239,13 @@ class DriftPlanner(Planner):
         c_target = self.normalizer.traj_to_norm(batch["goal"])
         b = c_target.shape[0]
 
+        prev: list[torch.Tensor | None] = [None]
+
         def fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.predict_x0(x, t, enc, c_target)
+            # self-conditioning: each step reads the previous step's x0
+            x0 = self.predict_x0(x, t, enc, c_target, prev[0])
+            prev[0] = x0.clamp(-self.diffusion.clip, self.diffusion.clip)
+            return x0
 
         x0 = self.diffusion.sample(
             fn,

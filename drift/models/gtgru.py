@@ -6,11 +6,21 @@ Shapes: ``x_t: B,16,2 (normalized) · t: B · enc: SceneEncoding · c_target: B,
 Per diffusion step the cell runs over the 16 waypoints in order. At waypoint m:
 
 - sparse cross-attention: query ``MLP_Q(h_{m-1})``, keys/values ``MLP_K/V(E_node)`` of the
-  ``k_env`` nodes nearest (xy) to the current noisy waypoint ``x_m`` → ``d_m``;
+  ``k_env`` nodes nearest (xy) to the waypoint's current position → ``d_m``;
 - ``x_in = PointEmbed(x_m) + TargetProj(c_target)``;
 - ``c_cond = fuse(c_target, c_env, t_embed)``;
 - every gate (z, r, h̃) gets ``W x_in + U h + V d_m + C c_cond``;
 - ``ŵ_m⁰ = MLP_out(h_m)``.
+
+Departures from the paper (docs/DECISIONS.md), both switchable:
+
+- ``self_condition``: the denoiser also reads an estimate of x0 (the previous denoising
+  step's prediction; at the first step, and for half the training rows, the straight line
+  to the goal), embedded beside x_t. The kNN nodes are looked up around that estimate,
+  not around the noisy x_t, which for most of the schedule is metres of noise.
+- ``geometry``: keys and values carry the node − waypoint offset and distance
+  (``G_K, G_V(Δxy, ‖Δxy‖)`` added to ``MLP_K/V(E_node)``), so the attention can tell an
+  obstacle on the left from one on the right of the waypoint.
 
 Everything that does not depend on ``h`` (the kNN sets, the K/V projections, the ``W x_in``
 and ``C c_cond`` terms of all 16 steps) is computed once, batched, before the recurrence;
@@ -45,6 +55,9 @@ class GTGRUConfig:
         k_env: nodes attended per waypoint.
         t_dim: size of the diffusion-time embedding.
         use_attention: False removes d_m (the ``attention`` ablation).
+        self_condition: read an x0 estimate and look nodes up around it (module docstring).
+        geometry: node − waypoint offsets and distances in the keys and values.
+        geo_scale_m: offsets and distances are divided by this.
     """
 
     hidden: int = 64
@@ -52,6 +65,9 @@ class GTGRUConfig:
     k_env: int = 16
     t_dim: int = 32
     use_attention: bool = True
+    self_condition: bool = True
+    geometry: bool = True
+    geo_scale_m: float = 2.0
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
@@ -94,6 +110,9 @@ class GTGRUDenoiser(Denoiser):
         self.fuse = nn.Sequential(nn.Linear(2 * h + env_dim, h), nn.GELU(), nn.Linear(h, h))
         self.point_embed = nn.Sequential(nn.Linear(2, h), nn.GELU(), nn.Linear(h, h))
         self.target_proj = nn.Linear(2, h)
+        self.self_conditioned = cfg.self_condition
+        if cfg.self_condition:
+            self.prev_embed = nn.Sequential(nn.Linear(2, h), nn.GELU(), nn.Linear(h, h))
         self.h0 = nn.Linear(h, h)
         # W (input) and C (condition) of the three gates, stacked: z, r, h̃
         self.w_x = nn.Linear(h, 3 * h)
@@ -105,6 +124,11 @@ class GTGRUDenoiser(Denoiser):
             self.k = nn.Linear(node_dim, cfg.attn_dim)
             self.v = nn.Linear(node_dim, cfg.attn_dim)
             self.v_d = nn.Linear(cfg.attn_dim, 3 * h, bias=False)
+            if cfg.geometry:
+                self.g_k = nn.Sequential(nn.Linear(3, cfg.attn_dim), nn.GELU())
+                self.g_v = nn.Sequential(nn.Linear(3, cfg.attn_dim), nn.GELU())
+                self.g_k_out = nn.Linear(cfg.attn_dim, cfg.attn_dim, bias=False)
+                self.g_v_out = nn.Linear(cfg.attn_dim, cfg.attn_dim, bias=False)
         self.out = nn.Sequential(nn.Linear(h, h), nn.GELU(), nn.Linear(h, 2))
         # position normalizer (metres ↔ normalized) for the kNN query; set by the planner
         self.register_buffer("traj_lo", torch.full((2,), -1.0))
@@ -126,18 +150,36 @@ class GTGRUDenoiser(Denoiser):
         return cond
 
     def forward(
-        self, x_t: torch.Tensor, t: torch.Tensor, enc: SceneEncoding, c_target: torch.Tensor
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        enc: SceneEncoding,
+        c_target: torch.Tensor,
+        x0_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
+        """x0 (B, M, 2, normalized); ``x0_prev`` is the x0 estimate (self-conditioning)."""
         _b, m, _ = x_t.shape
         hsz = self.cfg.hidden
         cond = self.condition(t, enc, c_target)
         x_in = self.point_embed(x_t) + self.target_proj(c_target).unsqueeze(1)
+        where = x_t
+        if self.cfg.self_condition:
+            if x0_prev is None:
+                raise ValueError("a self-conditioned GTGRU needs x0_prev")
+            x_in = x_in + self.prev_embed(x0_prev)
+            where = x0_prev
         pre = self.w_x(x_in) + self.c_c(cond).unsqueeze(1)  # B, M, 3H
         if self.cfg.use_attention:
-            xy = (x_t + 1.0) * 0.5 * (self.traj_hi - self.traj_lo) + self.traj_lo
+            xy = (where + 1.0) * 0.5 * (self.traj_hi - self.traj_lo) + self.traj_lo
             idx, valid = nearest_nodes(xy, enc.node_xyz, enc.node_mask, self.cfg.k_env)
             keys = gather_nodes(self.k(enc.nodes), idx)  # B, M, k, A
             vals = gather_nodes(self.v(enc.nodes), idx)
+            if self.cfg.geometry:
+                node_xy = gather_nodes(enc.node_xyz[..., :2], idx)  # B, M, k, 2
+                off = (node_xy - xy.unsqueeze(2)) / self.cfg.geo_scale_m
+                geo = torch.cat([off, off.norm(dim=-1, keepdim=True)], dim=-1)
+                keys = keys + self.g_k_out(self.g_k(geo))
+                vals = vals + self.g_v_out(self.g_v(geo))
             scale = 1.0 / math.sqrt(self.cfg.attn_dim)
             any_valid = valid.any(dim=2, keepdim=True)  # B, M, 1
             # Everything linear in h or d is folded into per-waypoint tensors once, so the

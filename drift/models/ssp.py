@@ -47,6 +47,106 @@ _KEY_OFFSET = 1 << (_KEY_BITS - 1)
 _KEY_MAX = (1 << _KEY_BITS) - 1
 
 
+def pillar_nodes(
+    points: torch.Tensor,
+    mask: torch.Tensor,
+    hag: torch.Tensor,
+    is_obst: torch.Tensor,
+    max_nodes: int,
+    pillar_m: float,
+    ground_pillar_m: float,
+    region_m: float,
+    ground_share: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Nodes that cover the region a plan can reach: obstacle pillars, then ground pillars.
+
+    Obstacle points (``is_obst``) within ``region_m`` (xy) of the robot are pooled into
+    ``pillar_m`` columns, the other points into coarser ``ground_pillar_m`` columns; one
+    node per occupied column at the centroid of its points. Each sample keeps its obstacle
+    columns nearest first, up to ``max_nodes`` minus the ground reserve (``ground_share``
+    of the cap, or more when obstacle columns run short), then its ground columns nearest
+    first. Obstacle columns are kept before ground ones: the first collision of a path is
+    with an obstacle, and ground is where the path may go.
+
+    Returns:
+        ``centroid (B, Nn, 3)``, ``count (B, Nn)``, ``max height above ground (B, Nn)``,
+        ``obstacle flag (B, Nn)`` float and ``node_mask (B, Nn)`` bool.
+    """
+    b, n, _ = points.shape
+    device, dtype = points.device, points.dtype
+    inside = mask & (torch.linalg.vector_norm(points[..., :2], dim=-1) <= region_m)
+    if n == 0 or not bool(inside.any()):
+        z = points.new_zeros(b, 1)
+        return (
+            points.new_zeros(b, 1, 3),
+            z,
+            z,
+            z,
+            torch.zeros(b, 1, dtype=torch.bool, device=device),
+        )
+    obst = is_obst & inside
+    cell = torch.where(obst, torch.full_like(hag, pillar_m), torch.full_like(hag, ground_pillar_m))
+    ij = (torch.floor(points[..., :2] / cell.unsqueeze(-1)).to(torch.int64) + _KEY_OFFSET).clamp(
+        0, _KEY_MAX
+    )
+    bidx = torch.arange(b, device=device).unsqueeze(1).expand(b, n)
+    # key: batch | ground flag | i | j, so unique() sorts by sample, obstacles first
+    key = (
+        (bidx << (2 * _KEY_BITS + 1))
+        | ((~obst).to(torch.int64) << (2 * _KEY_BITS))
+        | (ij[..., 0] << _KEY_BITS)
+        | ij[..., 1]
+    )
+    uniq, inverse = torch.unique(key[inside], return_inverse=True)
+    flat_pts, flat_hag = points[inside], hag[inside]
+    nv = uniq.shape[0]
+    sums = torch.zeros(nv, 3, dtype=dtype, device=device).index_add_(0, inverse, flat_pts)
+    counts = torch.zeros(nv, dtype=dtype, device=device).index_add_(
+        0, inverse, torch.ones_like(flat_hag)
+    )
+    top = torch.full((nv,), float("-inf"), dtype=dtype, device=device).scatter_reduce_(
+        0, inverse, flat_hag, reduce="amax", include_self=True
+    )
+    cent = sums / counts.unsqueeze(1)
+    vb = uniq >> (2 * _KEY_BITS + 1)
+    ground = ((uniq >> (2 * _KEY_BITS)) & 1).to(torch.bool)
+    per_obst = torch.bincount(vb[~ground], minlength=b)
+    reserve = round(max_nodes * ground_share)
+    obst_cap = torch.clamp(
+        torch.full_like(per_obst, max_nodes)
+        - torch.minimum(
+            torch.bincount(vb[ground], minlength=b), torch.full_like(per_obst, reserve)
+        ),
+        min=0,
+    )
+    # within a sample and group, nearest first
+    dist = torch.linalg.vector_norm(cent[:, :2], dim=1)
+    order = torch.argsort(dist)
+    order = order[torch.argsort((vb * 2 + ground.to(torch.int64))[order], stable=True)]
+    vb, ground, cent, counts, top = vb[order], ground[order], cent[order], counts[order], top[order]
+    group = vb * 2 + ground.to(torch.int64)
+    sizes = torch.bincount(group, minlength=2 * b)
+    starts = torch.cumsum(sizes, 0) - sizes
+    rank = torch.arange(nv, device=device) - starts[group]
+    n_obst_kept = torch.minimum(per_obst, obst_cap)
+    keep = torch.where(ground, rank < (max_nodes - n_obst_kept[vb]), rank < n_obst_kept[vb])
+    slot = torch.where(ground, n_obst_kept[vb] + rank, rank)
+    kept_per = torch.bincount(vb[keep], minlength=b)
+    nn_ = max(1, int(kept_per.max()))
+    out_c = points.new_zeros(b, nn_, 3)
+    out_n = points.new_zeros(b, nn_)
+    out_h = points.new_zeros(b, nn_)
+    out_o = points.new_zeros(b, nn_)
+    out_m = torch.zeros(b, nn_, dtype=torch.bool, device=device)
+    vk, sk = vb[keep], slot[keep]
+    out_c[vk, sk] = cent[keep]
+    out_n[vk, sk] = counts[keep]
+    out_h[vk, sk] = top[keep]
+    out_o[vk, sk] = (~ground[keep]).to(dtype)
+    out_m[vk, sk] = True
+    return out_c, out_n, out_h, out_o, out_m
+
+
 @dataclass
 class SSPConfig:
     """Hyper-parameters of the SSP encoder.
@@ -63,6 +163,14 @@ class SSPConfig:
         env_dim: size of c_env.
         coord_scale_m: node coordinates are divided by this before entering the network.
         density_scale: log1p(points per voxel) is divided by this.
+        selection: ``pillars`` (obstacle columns over the planning region, then ground
+            columns; :func:`pillar_nodes`) or ``nearest`` (the paper's voxel grid capped
+            by distance, obstacle voxels first; :func:`voxelize`).
+        pillar_m: obstacle column size (``pillars``).
+        ground_pillar_m: ground column size (``pillars``).
+        region_m: nodes come from within this xy radius of the robot (``pillars``).
+        ground_share: share of the node cap kept for ground columns (``pillars``).
+        height_scale_m: heights above ground are divided by this (``pillars``).
     """
 
     voxel_m: float = 0.2
@@ -75,6 +183,12 @@ class SSPConfig:
     coord_scale_m: float = 15.0
     density_scale: float = 3.0
     obstacle_first: bool = True
+    selection: str = "pillars"
+    pillar_m: float = 0.4
+    ground_pillar_m: float = 2.0
+    region_m: float = 16.0
+    ground_share: float = 0.2
+    height_scale_m: float = 1.5
 
 
 def voxelize(
@@ -215,7 +329,10 @@ class SSPEncoder(SceneEncoder):
     def __init__(self, cfg: SSPConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        dims = [4] + [cfg.hidden] * cfg.layers
+        if cfg.selection not in ("pillars", "nearest"):
+            raise ValueError(f"SSPConfig.selection must be pillars or nearest, got {cfg.selection}")
+        # node features: centroid (3), log density; pillars add height above ground, flag
+        dims = [6 if cfg.selection == "pillars" else 4] + [cfg.hidden] * cfg.layers
         self.convs = nn.ModuleList(EdgeConv(a, b) for a, b in itertools.pairwise(dims))
         self.vel = VelocityCNN(cfg.vel_channels)
         self.fuse = nn.Sequential(
@@ -226,8 +343,39 @@ class SSPEncoder(SceneEncoder):
         self.out_dim = cfg.hidden
         self.env_dim = cfg.env_dim
 
-    def forward(self, batch: Batch) -> SceneEncoding:
+    def nodes(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Node centroids (B, Nn, 3), input features (B, Nn, F) and mask (B, Nn)."""
         cfg = self.cfg
+        if cfg.selection == "pillars":
+            points, mask = batch["points"], batch["points_mask"]
+            hag = batch.get("points_hag")
+            is_obst = batch.get("points_obst")
+            if hag is None or is_obst is None:
+                raise ValueError(
+                    "SSP pillars need the batch's points_hag and points_obst "
+                    "(drift.data.collate makes them)"
+                )
+            cent, count, top, flag, nmask = pillar_nodes(
+                points,
+                mask,
+                hag,
+                is_obst,
+                cfg.max_nodes,
+                cfg.pillar_m,
+                cfg.ground_pillar_m,
+                cfg.region_m,
+                cfg.ground_share,
+            )
+            feat = torch.cat(
+                [
+                    cent / cfg.coord_scale_m,
+                    torch.log1p(count).unsqueeze(-1) / cfg.density_scale,
+                    (top / cfg.height_scale_m).unsqueeze(-1),
+                    flag.unsqueeze(-1),
+                ],
+                dim=-1,
+            )
+            return cent, feat * nmask.unsqueeze(-1), nmask
         points, mask, priority = batch["points"], batch["points_mask"], None
         if cfg.obstacle_first and "obstacles" in batch:
             obst, omask = batch["obstacles"], batch["obstacles_mask"]
@@ -239,7 +387,11 @@ class SSPEncoder(SceneEncoder):
             [cent / cfg.coord_scale_m, torch.log1p(count).unsqueeze(-1) / cfg.density_scale],
             dim=-1,
         )
-        h = feat
+        return cent, feat, nmask
+
+    def forward(self, batch: Batch) -> SceneEncoding:
+        cfg = self.cfg
+        cent, h, nmask = self.nodes(batch)
         # first layer: graph in coordinate space; later layers: in feature space (dynamic)
         idx = knn_indices(cent, nmask, cfg.k)
         for i, conv in enumerate(self.convs):

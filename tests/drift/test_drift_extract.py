@@ -80,7 +80,10 @@ def test_anchors_in_the_local_frame(tmp_path: Path) -> None:
         assert t >= 0.9  # 1 s of velocity history
         np.testing.assert_allclose(r["points"][:, 0], 14.0 - t, atol=0.11)  # the wall, merged
         np.testing.assert_allclose(r["points"][:, 2], 0.5, atol=1e-5)
-        assert len(r["obstacles"]) == len(r["points"])
+        # a wall with no ground under it: its points are the cloud's own ground, so the
+        # metrics' band (height above the cloud's ground) holds none of them
+        assert len(r["obstacles"]) == int(r["points_obst"].sum()) == 0
+        np.testing.assert_allclose(r["points_hag"], 0.0, atol=1e-5)
         assert r["traj"].shape == (16, 2) and r["vel_hist"].shape == (10, 2)
         np.testing.assert_allclose(r["traj"][:, 1], 0.0, atol=1e-6)
         np.testing.assert_allclose(r["traj"][-1, 0], min(15.0, 12.0 - 0.02 - t), atol=0.05)

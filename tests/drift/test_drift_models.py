@@ -109,19 +109,58 @@ def test_knn_attention_ignores_far_nodes() -> None:
     x_t = torch.rand(1, 16, 2) * 0.5 - 0.5  # within the near nodes' area
     t = torch.tensor([3])
     goal = torch.tensor([[0.2, 0.0]])
-    a = den(x_t, t, _encoding(0.0), goal)
-    b = den(x_t, t, _encoding(50.0), goal)
+    a = den(x_t, t, _encoding(0.0), goal, x0_prev=x_t)
+    b = den(x_t, t, _encoding(50.0), goal, x0_prev=x_t)
     torch.testing.assert_close(a, b, rtol=0, atol=0)
     enc = _encoding(0.0)
     nodes = enc.nodes.clone()
     nodes[0, :19] += 5.0  # the near nodes do matter
-    c = den(x_t, t, enc._replace(nodes=nodes), goal)
+    c = den(x_t, t, enc._replace(nodes=nodes), goal, x0_prev=x_t)
     assert not torch.allclose(a, c)
     assert a.shape == (1, 16, 2)
 
 
+def _line_nodes() -> tuple[SceneEncoding, torch.Tensor]:
+    """Nodes 2 m either side of a straight 15 m plan, one pair per waypoint."""
+    g = torch.Generator().manual_seed(2)
+    xs = torch.arange(1, 17, dtype=torch.float32) * 15.0 / 16
+    left = torch.stack([xs, torch.full_like(xs, 2.0), torch.zeros_like(xs)], dim=1)
+    right = torch.stack([xs, torch.full_like(xs, -2.0), torch.zeros_like(xs)], dim=1)
+    xyz = torch.cat([left, right]).unsqueeze(0)
+    enc = SceneEncoding(
+        torch.randn(1, 32, 16, generator=g),
+        xyz,
+        torch.ones(1, 32, dtype=torch.bool),
+        torch.randn(1, 32, generator=g),
+    )
+    plan = torch.stack([xs, torch.zeros_like(xs)], dim=1).unsqueeze(0)
+    return enc, plan
+
+
+def test_moving_a_node_near_a_waypoint_changes_that_waypoint() -> None:
+    """Attention with geometry: the same node features, one node moved 1 m closer to
+    waypoint 8, changes waypoint 8's output; waypoints before any whose kNN holds that
+    node stay exactly the same (the GRU runs forward)."""
+    torch.manual_seed(0)
+    den = GTGRUDenoiser(GTGRUConfig(hidden=32, attn_dim=16, k_env=2, t_dim=16), 16, 32)
+    den.set_position_scale(torch.tensor([-16.0, -16.0]), torch.tensor([16.0, 16.0]))
+    enc, plan_m = _line_nodes()
+    prev = plan_m / 16.0  # the x0 estimate the nodes are looked up around (normalized)
+    x_t = torch.randn(1, 16, 2)
+    t = torch.tensor([5])
+    goal = prev[:, -1]
+    a = den(x_t, t, enc, goal, x0_prev=prev)
+    xyz = enc.node_xyz.clone()
+    xyz[0, 8, 1] = 1.0  # the left node beside waypoint 8 (x = 8.4 m), from 2 m to 1 m away
+    b = den(x_t, t, enc._replace(node_xyz=xyz), goal, x0_prev=prev)
+    assert not torch.allclose(a[0, 8], b[0, 8])
+    # with k_env = 2, waypoints 0-6 keep their own pairs as nearest (the moved node is
+    # 2.1 m from waypoint 6 and 1.4 m from waypoint 7)
+    torch.testing.assert_close(a[0, :7], b[0, :7], rtol=0, atol=0)
+
+
 def test_attention_ablation_removes_d_m() -> None:
-    den = GTGRUDenoiser(GTGRUConfig(hidden=32, use_attention=False), 16, 32)
+    den = GTGRUDenoiser(GTGRUConfig(hidden=32, use_attention=False, self_condition=False), 16, 32)
     assert not hasattr(den, "q")
     enc = _encoding(0.0)
     out = den(
