@@ -170,6 +170,8 @@ stages:
       metrics:
         - runs/${key}/dvclive/metrics.json:
             cache: false
+        - runs/${key}/train_summary.json:
+            cache: false
       plots:
         - runs/${key}/dvclive/plots/metrics:
             x: step

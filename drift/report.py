@@ -226,6 +226,7 @@ DIAGNOSTICS: tuple[tuple[str, str, str, int], ...] = (
     ("PCR, train (%)", "train", "PCR", 2),
     ("PCR line hits, train (%)", "train", "PCR_line_hits", 1),
     ("FDE, train (m)", "train", "FDE", 3),
+    ("training samples/s", "run", "samples_per_s", 1),
 )
 
 
@@ -324,6 +325,15 @@ def render_table(rows: Sequence[RunResult], split: str) -> str:
     return "\n".join(out) + "\n"
 
 
+def _train_summary(run_dir: Path) -> dict[str, Any]:
+    """``RUN/train_summary.json`` (written by ``drift train``), or {} when absent."""
+    try:
+        data = json.loads((run_dir / "train_summary.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 def render_diagnostics(results: Sequence[RunResult]) -> str:
     """Whether each row uses the scene: encoder visibility, plan spread, and train beside
     test (a row that fits train and not test memorises; one that fails both does not see)."""
@@ -338,15 +348,18 @@ def render_diagnostics(results: Sequence[RunResult]) -> str:
     out.append("| Method | " + " | ".join(h for h, _, _, _ in DIAGNOSTICS) + " |")
     out.append("|---|" + "---:|" * len(DIAGNOSTICS))
     for r in rows:
+        run = _train_summary(r.run_dir)
         cells = [
-            _fmt(by.get((r.method.slug, split), {}).get(key), d) for _, split, key, d in DIAGNOSTICS
+            _fmt((run if split == "run" else by.get((r.method.slug, split), {})).get(key), d)
+            for _, split, key, d in DIAGNOSTICS
         ]
         out.append(f"| {r.method.label} | " + " | ".join(cells) + " |")
     note = (
         "Encoder visibility: share of the test samples whose straight line to the goal "
         "collides and whose first hit lies within 0.5 m of an encoder node. Plan spread: "
         "mean distance between two plans of a sample under two sampler seeds. Train: a "
-        "fixed subset of the train split (`eval.train_max_samples`)."
+        "fixed subset of the train split (`eval.train_max_samples`). Training samples/s: "
+        "from the run's train_summary.json (device and threads there)."
     )
     if line_pcr is not None:
         note += f" The straight line itself collides in {float(line_pcr):.1f} % of test samples."

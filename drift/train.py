@@ -38,6 +38,8 @@ if TYPE_CHECKING:
     from drift.models.base import Planner
 
 LAST_FILE = "last.pt"
+#: the run's training figures (steps, seconds, samples/s, last losses, validation)
+SUMMARY_FILE = "train_summary.json"
 PRESETS = ("quick", "paper")
 
 
@@ -344,6 +346,9 @@ def train(
         "last": logs,
         "val": val,
     }
+    from pipeline.atomic import write_json
+
+    write_json(out / SUMMARY_FILE, summary)
     info(
         f"trained {model} for {step} steps in {elapsed:.1f} s ({throughput:.1f} samples/s); "
         f"val FDE {val.get('FDE', float('nan')):.3f} m, ISR {val.get('ISR', float('nan')):.1f} %"
