@@ -55,7 +55,6 @@ register:
   min_range_m: 1.0          # the robot's own body
   seed: 0
   deskew: true              # motion-compensate sweeps with odometry (uses t_offset)
-  deskew_bins: 10
   fuse_odometry: true       # blend ICP with the odometry increment by information (degenerate scenes keep odometry)
   icp_sigma_m: 0.05
   prior_sigma_m: 0.005      # per-scan odometry increment uncertainty
@@ -95,7 +94,7 @@ label:
   test_goal_min_m: 50.0     # test goals beyond this distance
   test_goal_max_m: 100.0    # ... and within this cap
   max_goal_tries: 200       # candidate draws per goal
-  anchors_per_search: 32    # consecutive anchors sharing one goal (one search)
+  anchors_per_search: 3     # consecutive anchors sharing their goals (one search per goal)
   max_arc_m: 15.0           # labels cut at this arc length, 16 waypoints
   pull_margin_m: 0.2        # extra clearance of string-pulled shortcuts
   scan_obstacles: true      # plan on the map + each sample cloud's obstacles (GT PCR 0)

@@ -1,21 +1,41 @@
-"""Benchmark of the A* labeller at the paper protocol (not a timed test).
+"""Benchmark of the A* labeller (not a timed test).
 
-Builds a map of a simulated world (``--world sim``, the default: the simulator's
-true obstacle layout of world 0 in the robot's height band, 100 m x 100 m at 0.1 m,
-inflated and with the clearance cost of ``drift-data map``'s defaults; or
-``--world boxes``: random boxes and walls on a ``--size-m`` square), drives a path
-through it, and labels one anchor every ~0.33 m with ``goals_per_anchor`` train
-goals (<= 60 m), twice in the same process:
+Two workloads:
 
-- ``shared``: the labeller (:func:`pipeline.labelling.planner.plan_labels`): one
-  compiled search per goal shared by ``anchors_per_search`` anchors;
-- ``baseline``: the same (anchor, goal) pairs, one independent ``pyastar2d.astar_path``
-  search per sample on the whole grid, no sharing, the same post-processing.
+- ``--root DIR`` (the default when ``DIR/extract`` exists; ``.`` is the DAG's own
+  outputs): the DAG's workload on one real bag: its extract, registered poses and
+  occupancy map, the ``label``/``split`` sections of ``--params`` (the default goals per
+  anchor, sharing and distance rule), and the own-cloud check on (every label checked
+  against the obstacle points of its own sample cloud, re-planned or dropped);
+- ``--world sim|boxes``: a synthetic map (the simulator's true obstacle layout of world
+  0 in the robot's height band, or random boxes and walls on a ``--size-m`` square),
+  inflated like ``drift-data map``, a drive through it with one anchor every ~0.33 m,
+  train goals only, no clouds (so no own-cloud check).
 
-Prints one JSON object: labels/s of each, the speed-up, and peak memory
-(tracemalloc peak of Python/numpy allocations per phase; ru_maxrss of the process).
+Each is labelled twice in the same process:
 
-Usage: ``python bench/label.py [--world sim|boxes] [--anchors 300] [--share 32]``
+- ``ours``: the labeller (:func:`pipeline.labelling.planner.plan_labels` then
+  :func:`pipeline.labelling.repair.repair_labels`): one A* search per goal shared by
+  ``anchors_per_search`` anchors, each anchor's labels checked in one KD-tree query;
+- ``baseline``: the same (anchor, goal) pairs (ours' planned labels), one independent
+  ``pyastar2d.astar_path`` search per label on the whole grid, the same
+  post-processing, the same own-cloud check per label (a re-plan is another pyastar2d
+  search on the stamped map), the same test-block rule.
+
+The baseline gets the same per-cell cost (``1 + cost``) and the same lethal set
+(``inf``), but pyastar2d's move model is not ours: a diagonal step costs the entered
+cell's weight (not sqrt(2) times the two cells' mean) and may cut a corner between two
+lethal cells. The two searches therefore return different paths; the bench reports the
+difference as distributions (median / p95 / max) of the absolute path-length
+difference, and of the baseline path's excess cost under our move model over our
+optimum (how far from optimal the baseline's path is for the problem ours solves),
+with the baseline's corner cuts counted.
+
+Prints one JSON object: labels/s of each, the ratio, the distributions, where our time
+goes, and peak memory (ru_maxrss of the process; tracemalloc peaks per phase with
+``--trace-memory``, which slows the timed code).
+
+Usage: ``python bench/label.py [--root DIR | --world sim|boxes] [--baseline-max 300]``
 """
 
 from __future__ import annotations
@@ -26,14 +46,25 @@ import os
 import resource
 import time
 import tracemalloc
+from collections import Counter
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
 
 from pipeline.grids.occupancy_map import FREE, OCCUPIED, OccupancyMap
-from pipeline.labelling.astar import astar, path_length_m
-from pipeline.labelling.config import LabelConfig
-from pipeline.labelling.planner import MapContext, finish_label, plan_labels
+from pipeline.labelling import astar as astar_mod
+from pipeline.labelling.astar import SQRT2, astar, path_length_m
+from pipeline.labelling.config import LabelConfig, SplitConfig
+from pipeline.labelling.planner import (
+    Labels,
+    MapContext,
+    enters_test_block,
+    finish_label,
+    plan_labels,
+    to_local,
+)
 
 RES = 0.1
 INFLATION_M = 0.45
@@ -102,88 +133,314 @@ def drive(occ: OccupancyMap, n_anchors: int, seed: int) -> np.ndarray:
     return np.vstack(poses)[:n_anchors]
 
 
+def model_cost(cost: np.ndarray, lethal: np.ndarray, path: np.ndarray) -> tuple[float, int]:
+    """Our move model's cost of a cell path (cells), and its corner cuts (moves ours forbids)."""
+    p = np.asarray(path, dtype=np.int64)
+    if len(p) < 2:
+        return 0.0, 0
+    step = np.diff(p, axis=0)
+    diag = (step[:, 0] != 0) & (step[:, 1] != 0)
+    c = cost[p[:, 0], p[:, 1]].astype(np.float64)
+    total = float(np.sum(np.where(diag, SQRT2, 1.0) * (1.0 + 0.5 * (c[:-1] + c[1:]))))
+    a, b = p[:-1][diag], p[1:][diag]
+    cuts = int((lethal[a[:, 0], b[:, 1]] | lethal[b[:, 0], a[:, 1]]).sum())
+    return total, cuts
+
+
+def dist(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    v = np.asarray(values, dtype=np.float64)
+    return {
+        "n": len(v),
+        "median": round(float(np.median(v)), 4),
+        "p95": round(float(np.percentile(v, 95)), 4),
+        "max": round(float(v.max()), 4),
+    }
+
+
+class Timed:
+    """Wall time spent in the A* searches (every GridSearch, stamped ones included)."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self.calls = 0
+        cls = getattr(astar_mod, "GridSearch", None)  # absent before the A* kernel
+        self._orig = cls.paths_to if cls is not None else None
+
+    def __enter__(self) -> Timed:
+        orig = self._orig
+        if orig is None:
+            return self
+
+        def timed(search: Any, goal: Any, starts: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return orig(search, goal, starts)
+            finally:
+                self.seconds += time.perf_counter() - t
+                self.calls += 1
+
+        astar_mod.GridSearch.paths_to = timed  # type: ignore[method-assign]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._orig is not None:
+            astar_mod.GridSearch.paths_to = self._orig  # type: ignore[method-assign]
+
+
+def load_bag(root: Path, params: Path, bag: str | None) -> dict[str, Any]:
+    """The DAG's labelling inputs for one bag under ``root`` (extract/register/map)."""
+    from pipeline.config import from_section, section
+    from pipeline.geometry.obstacles import Clearance
+    from pipeline.io.extracted import ExtractFolder
+    from pipeline.labelling.anchors import select_anchors
+    from pipeline.labelling.clouds import CloudSpec
+    from pipeline.labelling.inputs import load_poses
+    from pipeline.labelling.labeller import OCCUPANCY, _clearance
+    from pipeline.labelling.repair import anchor_obstacles
+    from pipeline.labelling.split import BlockSplit
+
+    folders = sorted(p for p in (root / "extract").iterdir() if (p / "manifest.json").is_file())
+    folder = next(f for f in folders if bag is None or f.name == bag)
+    ef = ExtractFolder(folder)
+    cfg = from_section(LabelConfig, section("label", params))
+    split_cfg = from_section(SplitConfig, section("split", params))
+    shard = section("shard", params)
+    spec = CloudSpec(
+        crop_radius_m=float(shard.get("crop_radius_m", CloudSpec.crop_radius_m)),
+        voxel_m=float(shard.get("voxel_m", CloudSpec.voxel_m)),
+        clearance=Clearance.from_metrics(section("metrics", params)),
+    )
+    poses = load_poses(root / "register" / folder.name, len(ef.scan_stamps))
+    anchors = select_anchors(str(folder), ef.scan_stamps, ef.scan_n_points, ef.odom(), poses, cfg)
+    occ = OccupancyMap.load(root / "map" / folder.name / OCCUPANCY)
+    split = BlockSplit.for_anchors(anchors.pose[:, :2], split_cfg)
+    t = time.perf_counter()
+    obstacles = anchor_obstacles(ef, poses, anchors.frames, spec)
+    return {
+        "bag": folder.name,
+        "cfg": cfg,
+        "occ": occ,
+        "pose": anchors.pose,
+        "split": split,
+        "is_test": split.is_test(anchors.pose[:, :2]),
+        "obstacles": obstacles,
+        "check": spec.clearance,
+        "clearance_cost": _clearance(root / "map" / folder.name),
+        "clouds_s": time.perf_counter() - t,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--world", choices=("sim", "boxes"), default="sim")
+    ap.add_argument("--root", type=Path, default=None, help="DAG outputs (extract/register/map)")
+    ap.add_argument("--bag", default=None, help="bag id under ROOT/extract (default: the first)")
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    ap.add_argument("--world", choices=("sim", "boxes"), default=None)
     ap.add_argument("--size-m", type=float, default=120.0, help="side of the boxes world")
-    ap.add_argument("--anchors", type=int, default=300)
-    ap.add_argument("--share", type=int, default=LabelConfig.anchors_per_search)
+    ap.add_argument("--anchors", type=int, default=300, help="synthetic worlds only")
+    ap.add_argument("--share", type=int, default=None, help="override anchors_per_search")
     ap.add_argument("--baseline-max", type=int, default=300, help="labels timed for the baseline")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--trace-memory",
+        action="store_true",
+        help="tracemalloc peaks per phase (slows numpy-heavy code: timings are then off)",
+    )
     args = ap.parse_args()
+    trace = tracemalloc if args.trace_memory else None
 
     import pyastar2d  # dev extra: the baseline only
 
-    occ = sim_map(args.seed) if args.world == "sim" else make_map(args.size_m, args.seed)
-    pose = drive(occ, args.anchors, args.seed + 1)
-    cfg = LabelConfig(anchors_per_search=args.share)
+    from pipeline.labelling.repair import _stamped, _start, hits, repair_labels
 
-    tracemalloc.start()
+    root = args.root
+    if root is None and args.world is None and Path("extract").is_dir():
+        root = Path(".")
+    if root is not None:
+        w = load_bag(root, args.params, args.bag)
+        occ, pose, cfg = w["occ"], w["pose"], w["cfg"]
+        split, is_test, obstacles = w["split"], w["is_test"], w["obstacles"]
+        workload = {"root": str(root), "bag": w["bag"], "clouds_s": round(w["clouds_s"], 3)}
+    else:
+        world = args.world or "sim"
+        occ = sim_map(args.seed) if world == "sim" else make_map(args.size_m, args.seed)
+        pose = drive(occ, args.anchors, args.seed + 1)
+        cfg = LabelConfig()
+        split, is_test, obstacles = None, np.zeros(len(pose), bool), None
+        workload = {"world": world}
+    if args.share is not None:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, anchors_per_search=args.share)
+    # compile (or load the cached) search kernel outside the timings
+    astar(np.zeros((3, 3), np.float32), np.zeros((3, 3), bool), (0, 0), (2, 2))
+
+    if trace:
+        trace.start()
     t0 = time.perf_counter()
     ctx = MapContext.build(occ, cfg)
     t_build = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    labels = plan_labels(ctx, pose, np.zeros(len(pose), bool), None, cfg, np.random.default_rng(0))
-    t_label = time.perf_counter() - t1
-    _, peak_shared = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    with Timed() as timed:
+        t1 = time.perf_counter()
+        planned = plan_labels(ctx, pose, is_test, split, cfg, np.random.default_rng(args.seed))
+        t_plan = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        checked: Counter[str] = Counter()
+        labels: Labels = planned
+        if obstacles is not None:
+            labels, checked = repair_labels(
+                ctx, planned, pose, obstacles, is_test, split, cfg, w["check"],
+                w["clearance_cost"],
+            )  # fmt: skip
+        t_repair = time.perf_counter() - t2
+    peak_ours = trace.get_traced_memory()[1] if trace else 0
+    if trace:
+        trace.stop()
     n = len(labels.anchor)
+    t_ours = t_plan + t_repair
 
-    # baseline: the same pairs, one pyastar2d search each on the full grid
-    weights = np.where(occ.lethal, np.inf, 1.0 + occ.cost).astype(np.float32)
-    m = min(n, args.baseline_max)
-    tracemalloc.start()
+    # baseline: ours' planned pairs, one pyastar2d search each on the full grid
+    weights = np.where(ctx.passable, 1.0 + occ.cost, np.inf).astype(np.float32)
+    starts, _ = ctx.start_cells(pose[:, :2], cfg.snap_radius_m)
+    m_all = len(planned.anchor)
+    pick = np.unique(np.linspace(0, m_all - 1, min(m_all, args.baseline_max)).astype(np.int64))
+    pick = pick if m_all else np.zeros(0, np.int64)
+    res = occ.resolution
+    if trace:
+        trace.start()
     tb = time.perf_counter()
-    ok = 0
-    max_dev = 0.0
-    for i in range(m):
-        a = labels.anchor[i]
-        s = ctx.start_cells(pose[a : a + 1, :2], cfg.snap_radius_m)[0][0]
-        g = occ.world_to_cell(labels.goal_xy[i])
-        cells = pyastar2d.astar_path(
-            weights, (int(s[0]), int(s[1])), (int(g[0]), int(g[1])), allow_diagonal=True
-        )
+    base_ok = 0
+    base_drop: Counter[str] = Counter()
+    base_cells: dict[int, np.ndarray] = {}
+    for i in pick:
+        a = int(planned.anchor[i])
+        s, g = starts[a], occ.world_to_cell(planned.goal_xy[i])
+        sc, gc = (int(s[0]), int(s[1])), (int(g[0]), int(g[1]))
+        cells = pyastar2d.astar_path(weights, sc, gc, allow_diagonal=True)
         if cells is None:
+            base_drop["unreachable"] += 1
             continue
-        traj, _ = finish_label(ctx, pose[a], np.asarray(cells, dtype=np.int64), cfg)
-        if traj is not None:
-            ok += 1
-            max_dev = max(max_dev, abs(path_length_m(cells, RES) - labels.astar_length_m[i]))
+        cells = np.asarray(cells, dtype=np.int64)
+        base_cells[int(i)] = cells
+        traj, _ = finish_label(ctx, pose[a], cells, cfg)
+        if traj is None:
+            base_drop["label_collides"] += 1
+            continue
+        train = not bool(is_test[a])
+        if train and enters_test_block(split, pose[a], traj, res):
+            base_drop["train_label_in_test_block"] += 1
+            continue
+        if obstacles is not None and hits(traj, obstacles[a], w["check"]):
+            local = _stamped(ctx, pose[a], obstacles[a], cfg, *w["clearance_cost"])
+            lw = np.where(
+                ~local.occ.lethal & np.isfinite(local.occ.cost), 1.0 + local.occ.cost, np.inf
+            ).astype(np.float32)
+            ls, good = _start(local, pose[a], cfg)
+            again = (
+                pyastar2d.astar_path(lw, (int(ls[0]), int(ls[1])), gc, allow_diagonal=True)
+                if good
+                else None
+            )
+            traj = None
+            if again is not None:
+                traj, _ = finish_label(local, pose[a], np.asarray(again, dtype=np.int64), cfg)
+            if (
+                traj is None
+                or hits(traj, obstacles[a], w["check"])
+                or (train and enters_test_block(split, pose[a], traj, res))
+            ):
+                base_drop["label_hits_own_cloud"] += 1
+                continue
+        base_ok += 1
     t_base = time.perf_counter() - tb
-    _, peak_base = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    peak_base = trace.get_traced_memory()[1] if trace else 0
+    if trace:
+        trace.stop()
 
-    shared_rate = n / t_label
-    base_rate = m / t_base
-    dists = np.linalg.norm(labels.goal_xy - pose[labels.anchor, :2], axis=1)
+    # how the two searches differ (outside the timings)
+    len_diff: list[float] = []
+    excess: list[float] = []
+    cuts = 0
+    for i, cells in base_cells.items():
+        a = int(planned.anchor[i])
+        g = occ.world_to_cell(planned.goal_xy[i])
+        sa = starts[a]
+        ours_path = astar(occ.cost, occ.lethal, (int(sa[0]), int(sa[1])), (int(g[0]), int(g[1])))
+        if ours_path is None:
+            continue
+        ours_cost, _ = model_cost(occ.cost, occ.lethal, ours_path)
+        len_diff.append(abs(path_length_m(cells, res) - float(planned.astar_length_m[i])))
+        c, k = model_cost(occ.cost, occ.lethal, cells)
+        cuts += int(k > 0)
+        excess.append(c / ours_cost - 1.0)
+
+    m = len(pick)
+    ours_rate = n / t_ours if t_ours > 0 else float("nan")
+    base_rate = m / t_base if t_base > 0 else float("nan")
+    goals_local = np.stack(
+        [to_local(pose[a], g) for a, g in zip(labels.anchor, labels.goal_xy, strict=True)]
+    ) if n else np.zeros((0, 2))  # fmt: skip
+    test_rows = is_test[labels.anchor]
+    ahead = goals_local[:, 0] > 0
+    dists = np.linalg.norm(goals_local, axis=1)
+    distinct = len({(float(x), float(y)) for x, y in labels.goal_xy})
     print(
         json.dumps(
             {
-                "world": args.world,
+                **workload,
                 "map_cells": list(occ.shape),
                 "load_average_1m": round(os.getloadavg()[0], 2),
                 "cpus": os.cpu_count(),
-                "resolution_m": RES,
+                "resolution_m": res,
                 "anchors": len(pose),
+                "goals_per_anchor": cfg.goals_per_anchor,
+                "anchors_per_search": cfg.anchors_per_search,
+                "own_cloud_check": obstacles is not None,
                 "labels": n,
-                "goal_dist_m": {"mean": float(dists.mean()), "max": float(dists.max())},
-                "anchors_per_search": args.share,
-                "searches": labels.searches,
-                "map_build_s": round(t_build, 3),
-                "shared_labels_per_s": round(shared_rate, 1),
-                "shared_labels_per_s_incl_build": round(n / (t_label + t_build), 1),
-                "baseline_labels": m,
-                "baseline_ok": ok,
-                "baseline_labels_per_s": round(base_rate, 1),
-                "speedup": round(shared_rate / base_rate, 2),
-                "baseline_vs_shared_length_max_abs_diff_m": round(max_dev, 3),
-                "peak_tracemalloc_mb": {
-                    "shared": round(peak_shared / 2**20, 1),
-                    "baseline": round(peak_base / 2**20, 1),
+                "samples": {"train": int((~test_rows).sum()), "test": int(test_rows.sum())},
+                "distinct_goals": distinct,
+                "distinct_goal_share": round(distinct / n, 3) if n else None,
+                "goals_ahead_share": {
+                    "train": round(float(ahead[~test_rows].mean()), 3)
+                    if (~test_rows).any()
+                    else None,
+                    "test": round(float(ahead[test_rows].mean()), 3) if test_rows.any() else None,
                 },
+                "goal_bearing": dict(getattr(planned, "goal_bearing", {})),
+                "goal_dist_m": {
+                    "mean": round(float(dists.mean()), 2) if n else None,
+                    "max": round(float(dists.max()), 2) if n else None,
+                },
+                "searches": {"plan": planned.searches, "all": timed.calls},
+                "map_build_s": round(t_build, 3),
+                "ours_s": {
+                    "plan": round(t_plan, 3),
+                    "own_cloud_check_and_repair": round(t_repair, 3),
+                    "of_which_search": round(timed.seconds, 3),
+                },
+                "ours_labels_per_s": round(ours_rate, 1),
+                "ours_labels_per_s_incl_build": round(n / (t_ours + t_build), 1),
+                "baseline_labels": m,
+                "baseline_ok": base_ok,
+                "baseline_dropped": dict(base_drop),
+                "baseline_s": round(t_base, 3),
+                "baseline_labels_per_s": round(base_rate, 1),
+                "speedup": round(ours_rate / base_rate, 2),
+                "baseline_vs_ours_length_abs_diff_m": dist(len_diff),
+                "baseline_path_excess_cost_under_our_model": dist(excess),
+                "baseline_paths_cutting_a_corner": cuts,
+                "peak_tracemalloc_mb": {
+                    "ours": round(peak_ours / 2**20, 1),
+                    "baseline": round(peak_base / 2**20, 1),
+                }
+                if trace
+                else None,
                 "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                 "dropped": dict(labels.dropped),
-                "goal_tries": dict(labels.goal_tries),
+                "own_cloud": dict(checked),
+                "goal_tries": dict(planned.goal_tries),
             },
             indent=1,
         )

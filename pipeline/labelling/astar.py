@@ -1,44 +1,39 @@
 """Shortest paths on the inflated cost grid: the A* label planner of DESIGN §4.
 
-Grid graph. Cells are ``[iy, ix]``; a cell is passable when it is not lethal. Moves
-are 8-connected; a diagonal move is allowed only when both orthogonal cells beside
-it are passable too, so a path never squeezes between two lethal cells that touch at
-a corner. A move between cells ``a`` and ``b`` costs ``length * (1 + (cost[a] +
-cost[b]) / 2)`` with ``length`` 1 or sqrt(2) in cells: the grid's clearance cost
-per unit of travel, averaged over the two cells so the graph is undirected and a
-search from the goal gives the same distances as one from the start.
+Grid graph. Cells are ``[iy, ix]``; a cell is passable when it is not lethal and its
+cost is finite. Moves are 8-connected; a diagonal move is allowed only when both
+orthogonal cells beside it are passable too, so a path never squeezes between two
+lethal cells that touch at a corner. A move between cells ``a`` and ``b`` costs
+``length * (1 + (cost[a] + cost[b]) / 2)`` with ``length`` 1 or sqrt(2) in cells: the
+grid's clearance cost per unit of travel, averaged over the two cells so the graph is
+undirected and a search from the goal gives the same distances as one from the start.
 
-Search. Both :func:`astar` and :class:`GridGraph` run scipy's compiled Dijkstra
-(``scipy.sparse.csgraph``) rather than a Python A* loop. With non-negative costs
-Dijkstra returns the same optimal cost as A* with the admissible octile heuristic
-(the heuristic only prunes the search; it cannot change the optimum), and at C
-speed the whole search is faster than a Python A* that expands fewer cells.
-A search from a goal gives the paths from every start at once, which is how the
-labeller shares one search among all anchors heading for the same goal.
+Search. :class:`GridSearch` runs A* on the implicit grid (no graph is built: the
+neighbours of a cell are found by index arithmetic on a grid padded with one
+impassable cell all round), compiled with numba. The heuristic is the octile distance
+to the nearest target times the smallest per-unit cost ``1 + min(cost)``: every move
+costs at least that much per cell of octile length, so the heuristic is consistent and
+A* returns the same optimal cost as Dijkstra while expanding only the cells whose
+``g + h`` does not exceed it. One search from a goal runs until every given start is
+closed, so it gives the optimal path of each start to that goal at once (how the
+labeller shares one search among the anchors heading for the same goal). The work
+arrays are kept between searches and stamped with a run number, so a search touches
+only the cells it expands.
 
-Exact cropping. Every step costs at least its length, so a path of cost ``C``
-stays inside the ellipse ``|p - s| + |p - g| <= C``, whose bounding box lies within
-``(s + g) / 2 +- C / 2``. :func:`astar` searches a crop and grows it until it holds
-that box (or the whole grid), so cropping never changes the answer.
+Without numba (not installed) the same kernel runs as plain Python: correct, slow.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Callable, Sequence
 
 SQRT2 = math.sqrt(2.0)
-# first crop margin around the start/goal box, as a fraction of their distance (and a floor)
-_CROP_FRACTION = 0.25
-_CROP_MIN_CELLS = 16
 # candidate look-ahead offsets tried at once when string-pulling (then refined)
 _PULL_OFFSETS = np.unique(np.round(np.geomspace(1, 4096, 40)).astype(np.int64))
 # candidates tried between two visible/blocked geometric offsets when refining
@@ -47,251 +42,334 @@ _PULL_REFINE = 8
 Box = tuple[int, int, int, int]  # y0, y1, x0, x1 (half-open)
 
 
-_NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a runtime dependency
+        return fn
+    compiled: Callable[..., Any] = numba.njit(cache=True, nogil=True)(fn)
+    return compiled
 
 
-def _edges(passable: np.ndarray, weight: np.ndarray) -> sp.csr_matrix:
-    """Directed adjacency (both directions of every move) of an 8-connected grid.
+def _astar_kernel(
+    weight: np.ndarray,
+    width: int,
+    source: int,
+    targets: np.ndarray,
+    hscale: float,
+    lm: np.ndarray,
+    lm_t: np.ndarray,
+    full: bool,
+    gval: np.ndarray,
+    parent: np.ndarray,
+    mark: np.ndarray,
+    run: int,
+) -> np.ndarray:
+    """A* over the padded flat grid ``weight`` (inf = impassable) from ``source`` until
+    every target is closed (``full``: until every reachable cell is); returns the (T,)
+    costs (inf when unreachable).
 
-    Built straight into CSR arrays, row by row in node order, without a COO sort.
+    The heuristic to target ``k`` is the larger of ``hscale`` times the octile distance
+    and the landmark bounds ``|lm[v, l] - lm_t[k, l]|`` (exact distances from landmark
+    ``l`` on a grid whose costs are nowhere higher, so lower bounds by the triangle
+    inequality); to several targets, the smallest of those. Each part is consistent,
+    and so are their max and min.
+
+    ``mark[n] == 2 * run`` means ``n`` is open this run (``gval``/``parent`` valid),
+    ``2 * run + 1`` that it is closed. The open list is a binary heap on two arrays
+    (f, node) with lazy deletion.
     """
-    h, w = passable.shape
-    n = h * w
-    pad = np.zeros((h + 2, w + 2), dtype=bool)
-    pad[1:-1, 1:-1] = passable
-    wpad = np.zeros((h + 2, w + 2))
-    wpad[1:-1, 1:-1] = weight
-    node = np.arange(n, dtype=np.int32 if 9 * n < 2**31 else np.int64)
-    data = np.empty((8, n))
-    indices = np.empty((8, n), dtype=node.dtype)
-    valid = np.empty((8, n), dtype=bool)
-    here = pad[1:-1, 1:-1].ravel()
-    wh = weight.ravel()
-    for k, (dy, dx) in enumerate(_NEIGHBOURS):
-        there = pad[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx].ravel()
-        ok = here & there
-        length = 1.0
-        if dy and dx:
-            # no corner cutting: both cells beside the diagonal must be passable
-            ok &= pad[1 + dy : h + 1 + dy, 1 : w + 1].ravel()
-            ok &= pad[1 : h + 1, 1 + dx : w + 1 + dx].ravel()
-            length = SQRT2
-        wt = wpad[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx].ravel()
-        data[k] = length * (1.0 + 0.5 * (wh + wt))
-        indices[k] = node + (dy * w + dx)
-        valid[k] = ok
-    keep = valid.T.ravel()
-    indptr = np.concatenate([[0], np.cumsum(valid.sum(axis=0))]).astype(node.dtype)
-    return sp.csr_matrix((data.T.ravel()[keep], indices.T.ravel()[keep], indptr), shape=(n, n))
+    nt = targets.shape[0]
+    costs = np.full(nt, np.inf)
+    ty = targets // width
+    tx = targets % width
+    remaining = 0
+    for k in range(nt):
+        if weight[targets[k]] < np.inf:
+            remaining += 1
+    if (remaining == 0 and not full) or not weight[source] < np.inf:
+        return costs
+    nl = lm.shape[1]
+    steps = np.array([1, -1, width, -width, width + 1, width - 1, 1 - width, -1 - width])
+    # the two orthogonal neighbours a diagonal move must keep free (0 for straight moves)
+    side_a = np.array([0, 0, 0, 0, width, width, -width, -width])
+    side_b = np.array([0, 0, 0, 0, 1, -1, 1, -1])
+    length = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
+    d = SQRT2 - 1.0
+    open_mark = 2 * run
+    closed_mark = 2 * run + 1
+    cap = 1 << 14
+    kf = np.empty(cap)
+    kv = np.empty(cap, dtype=np.int64)
+    gval[source] = 0.0
+    parent[source] = -1
+    mark[source] = open_mark
+    kf[0] = 0.0
+    kv[0] = source
+    size = 1
+    while size > 0:
+        u = kv[0]
+        # pop: sift the last entry down from the root (hole method)
+        size -= 1
+        if size > 0:
+            lf = kf[size]
+            lv = kv[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and kf[c + 1] < kf[c]:
+                    c += 1
+                if kf[c] >= lf:
+                    break
+                kf[i] = kf[c]
+                kv[i] = kv[c]
+                i = c
+            kf[i] = lf
+            kv[i] = lv
+        if mark[u] == closed_mark:
+            continue  # a stale entry: the node was closed from a cheaper one
+        mark[u] = closed_mark
+        g = gval[u]
+        for k in range(nt):
+            if targets[k] == u:
+                costs[k] = g
+                remaining -= 1
+        if remaining <= 0 and not full:
+            break
+        wu = weight[u]
+        for j in range(8):
+            v = u + steps[j]
+            wv = weight[v]
+            if not wv < np.inf or mark[v] == closed_mark:
+                continue
+            if j >= 4 and not (weight[u + side_a[j]] < np.inf and weight[u + side_b[j]] < np.inf):
+                continue
+            ng = g + length[j] * 0.5 * (wu + wv)
+            if mark[v] != open_mark or ng < gval[v]:
+                gval[v] = ng
+                parent[v] = u
+                mark[v] = open_mark
+                vy = v // width
+                vx = v - vy * width
+                best = np.inf
+                for k in range(nt):
+                    ay = abs(vy - ty[k])
+                    ax = abs(vx - tx[k])
+                    hk = hscale * (max(ay, ax) + d * min(ay, ax))
+                    for m in range(nl):
+                        a = lm[v, m]
+                        b = lm_t[k, m]
+                        if a < np.inf and b < np.inf:
+                            dl = abs(a - b)
+                            if dl > hk:
+                                hk = dl
+                    if hk < best:
+                        best = hk
+                if nt == 0:
+                    best = 0.0
+                if size == cap:
+                    cap *= 2
+                    kf2 = np.empty(cap)
+                    kv2 = np.empty(cap, dtype=np.int64)
+                    kf2[:size] = kf[:size]
+                    kv2[:size] = kv[:size]
+                    kf = kf2
+                    kv = kv2
+                key = ng + best
+                i = size
+                size += 1
+                while i > 0:
+                    p = (i - 1) >> 1
+                    if kf[p] <= key:
+                        break
+                    kf[i] = kf[p]
+                    kv[i] = kv[p]
+                    i = p
+                kf[i] = key
+                kv[i] = v
+    return costs
 
 
-@dataclass
-class GridGraph:
-    """The search graph of one (cropped) grid; build once, search many times.
+def _walk_kernel(parent: np.ndarray, node: int) -> np.ndarray:
+    """Flat nodes from ``node`` along ``parent`` to the search's source (parent -1)."""
+    n = 1
+    cur = node
+    while parent[cur] >= 0:
+        cur = parent[cur]
+        n += 1
+    out = np.empty(n, dtype=np.int64)
+    cur = node
+    for i in range(n):
+        out[i] = cur
+        cur = parent[cur]
+    return out
+
+
+_astar = _jit(_astar_kernel)
+_walk = _jit(_walk_kernel)
+
+
+class _Work:
+    """The per-cell work arrays of searches on grids of one padded size."""
+
+    def __init__(self, n: int) -> None:
+        self.gval = np.zeros(n)
+        self.parent = np.full(n, -1, dtype=np.int32)
+        self.mark = np.zeros(n, dtype=np.int32)
+        self.run = 0
+
+
+class GridSearch:
+    """A* on one cost grid (module docstring); build once, search many times.
 
     Attributes:
-        box: the crop ``(y0, y1, x0, x1)`` in the full grid's cells.
-        passable: (h, w) bool of the crop.
-        csgraph: the directed sparse adjacency (both directions of every move).
+        shape: (H, W) of the grid.
+        weight: (H + 2, W + 2) float64 per-cell cost ``1 + cost`` padded with one
+            impassable cell all round, inf where impassable.
+        hscale: the smallest per-unit move cost, the heuristic's factor.
     """
 
-    box: Box
-    passable: np.ndarray
-    csgraph: sp.csr_matrix
+    def __init__(self, cost: np.ndarray, lethal: np.ndarray) -> None:
+        c = np.asarray(cost, dtype=np.float64)
+        h, w = c.shape
+        passable = ~np.asarray(lethal, dtype=bool) & np.isfinite(c)
+        self.shape = (int(h), int(w))
+        self.weight = np.full((h + 2, w + 2), np.inf)
+        self.weight[1:-1, 1:-1] = np.where(passable, 1.0 + c, np.inf)
+        finite = self.weight[1:-1, 1:-1][passable]
+        self.hscale = float(finite.min()) if finite.size else 1.0
+        self._flat = self.weight.reshape(-1)
+        self._work = _Work(self.weight.size)
+        self.landmarks = np.zeros((self.weight.size, 0))
+        self.searches = 0
 
-    @classmethod
-    def build(cls, cost: np.ndarray, lethal: np.ndarray, box: Box | None = None) -> GridGraph:
-        """Graph of ``cost``/``lethal`` restricted to ``box`` (the whole grid when None)."""
-        h, w = lethal.shape
-        y0, y1, x0, x1 = box if box is not None else (0, h, 0, w)
-        y0, x0 = max(y0, 0), max(x0, 0)
-        y1, x1 = min(y1, h), min(x1, w)
-        c = np.asarray(cost[y0:y1, x0:x1], dtype=np.float64)
-        passable = ~np.asarray(lethal[y0:y1, x0:x1], dtype=bool) & np.isfinite(c)
-        weight = np.where(passable, c, 0.0)
-        return cls((y0, y1, x0, x1), passable, _edges(passable, weight))
+    def add_landmarks(self, seeds: np.ndarray, k: int) -> None:
+        """Distance fields from ``k`` landmarks, a sharper heuristic for later searches.
 
-    @property
-    def shape(self) -> tuple[int, int]:
-        return (int(self.passable.shape[0]), int(self.passable.shape[1]))
+        The landmarks are the (S, 2) ``seeds`` cells first, then each next one the cell
+        farthest (by the smallest distance) from those chosen so far. Each costs one
+        search of the whole component; labels do not change (the search stays exact).
+        """
+        fields: list[np.ndarray] = []
+        seeds = np.asarray(seeds, dtype=np.int64).reshape(-1, 2)
+        width = self.shape[1] + 2
+        cell = (int(seeds[0, 0]), int(seeds[0, 1])) if len(seeds) else (0, 0)
+        for i in range(max(k, 0)):
+            field = self._full(cell)
+            if not np.isfinite(field).any():
+                break
+            fields.append(field)
+            if i + 1 < len(seeds):
+                cell = (int(seeds[i + 1, 0]), int(seeds[i + 1, 1]))
+                continue
+            near = np.min(np.stack(fields), axis=0)
+            near[~np.isfinite(near)] = -1.0
+            node = int(np.argmax(near))
+            cell = (node // width - 1, node % width - 1)
+        if fields:
+            self.landmarks = np.ascontiguousarray(np.stack(fields, axis=1))
 
-    def node(self, cells: np.ndarray) -> np.ndarray:
-        """Node ids of (..., 2) full-grid cells (must lie inside ``box``)."""
-        cells = np.asarray(cells, dtype=np.int64)
-        return np.asarray(
-            (cells[..., 0] - self.box[0]) * self.shape[1] + (cells[..., 1] - self.box[2])
-        )
+    def _full(self, cell: tuple[int, int]) -> np.ndarray:
+        """Exact distances from ``cell`` to every cell (inf where unreachable)."""
+        work = self._work
+        work.run += 1
+        source = int(self._nodes(np.asarray(cell))[0])
+        _astar(
+            self._flat, self.shape[1] + 2, source, np.zeros(0, dtype=np.int64), self.hscale,
+            np.zeros((self.weight.size, 0)), np.zeros((0, 0)), True,
+            work.gval, work.parent, work.mark, work.run,
+        )  # fmt: skip
+        return np.where(work.mark == 2 * work.run + 1, work.gval, np.inf)
 
-    def contains(self, cells: np.ndarray) -> np.ndarray:
-        cells = np.asarray(cells, dtype=np.int64)
-        y0, y1, x0, x1 = self.box
-        return (
-            (cells[..., 0] >= y0)
-            & (cells[..., 0] < y1)
-            & (cells[..., 1] >= x0)
-            & (cells[..., 1] < x1)
-        )
+    def patched(self, box: Box, cost: np.ndarray, lethal: np.ndarray) -> GridSearch:
+        """A copy whose cells in ``box`` take ``cost``/``lethal`` (the window's arrays).
 
-    def search(
-        self, source: tuple[int, int], limit: float = np.inf
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Distances and predecessors of every node from full-grid cell ``source``."""
-        dist, pred = dijkstra(
-            self.csgraph,
-            directed=True,
-            indices=int(self.node(np.asarray(source))),
-            return_predecessors=True,
-            limit=limit,
-        )
-        return np.asarray(dist), np.asarray(pred)
+        The landmark fields are kept when no cell gets cheaper (then they are still
+        lower bounds), and dropped otherwise.
+        """
+        y0, y1, x0, x1 = box
+        out = GridSearch.__new__(GridSearch)
+        out.shape = self.shape
+        out.weight = self.weight.copy()
+        c = np.asarray(cost, dtype=np.float64)
+        ok = ~np.asarray(lethal, dtype=bool) & np.isfinite(c)
+        win = (slice(y0 + 1, y1 + 1), slice(x0 + 1, x1 + 1))
+        new = np.where(ok, 1.0 + c, np.inf)
+        cheaper = bool((new < self.weight[win]).any())
+        out.weight[win] = new
+        finite = new[ok]
+        out.hscale = min(self.hscale, float(finite.min())) if finite.size else self.hscale
+        out._flat = out.weight.reshape(-1)
+        out._work = self._work  # shared: the run number keeps their searches apart
+        out.landmarks = self.landmarks if not cheaper else np.zeros((out.weight.size, 0))
+        out.searches = 0
+        return out
+
+    def _nodes(self, cells: np.ndarray) -> np.ndarray:
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        h, w = self.shape
+        inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
+        # off-grid cells map onto the padding (impassable)
+        c = np.where(inside[:, None], cells + 1, 0)
+        return np.asarray(c[:, 0] * (w + 2) + c[:, 1], dtype=np.int64)
 
     def paths_to(
-        self, goal: tuple[int, int], starts: np.ndarray, limit: float = np.inf
+        self, goal: tuple[int, int], starts: np.ndarray
     ) -> tuple[list[np.ndarray | None], np.ndarray]:
         """Optimal paths from every start to one goal, from a single search.
 
         Args:
-            goal: full-grid cell (iy, ix) of the goal.
-            starts: (K, 2) full-grid start cells.
-            limit: search no further than this cost; starts beyond it get None
-                (distances within the limit are exact).
+            goal: cell (iy, ix) of the goal.
+            starts: (K, 2) start cells.
 
         Returns:
-            Per start a (L, 2) int64 cell path from the start to the goal (or None
-            when unreachable within ``limit``), and the (K,) path costs (inf if none).
+            Per start a (L, 2) int64 cell path from the start to the goal (None when
+            unreachable, lethal or off the grid), and the (K,) path costs (inf if none).
         """
-        starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
-        dist, pred = self.search(goal, limit)
-        k = len(starts)
-        inside = self.contains(starts)
-        nodes = np.where(inside, self.node(np.where(inside[:, None], starts, self.box[::2])), 0)
-        cost = np.where(inside, dist[nodes], np.inf)
-        reached = np.isfinite(cost)
-        paths: list[np.ndarray | None] = [None] * k
-        if not reached.any():
-            return paths, cost
-        # walk the predecessor tree from all reached starts at once (one numpy step per cell)
-        cur = nodes[reached].copy()
-        trail = [cur.copy()]
-        while True:
-            step = pred[cur]
-            moving = step >= 0
-            if not moving.any():
-                break
-            cur = np.where(moving, step, cur)
-            trail.append(np.where(moving, cur, -1))
-        walk = np.stack(trail, axis=1)  # (reached, steps); -1 after a path has arrived
-        width = self.shape[1]
-        for row, k_idx in enumerate(np.flatnonzero(reached)):
-            seq = walk[row]
-            seq = seq[seq >= 0]
-            paths[k_idx] = np.stack(
-                [seq // width + self.box[0], seq % width + self.box[2]], axis=1
-            ).astype(np.int64)
-        return paths, cost
-
-
-def _clip_box(box: Box, shape: tuple[int, int]) -> Box:
-    return (max(box[0], 0), min(box[1], shape[0]), max(box[2], 0), min(box[3], shape[1]))
-
-
-def _ellipse_box(start: tuple[int, int], goal: tuple[int, int], cost: float) -> Box:
-    """Box holding every cell a path of ``cost`` between ``start`` and ``goal`` can visit."""
-    cy = 0.5 * (start[0] + goal[0])
-    cx = 0.5 * (start[1] + goal[1])
-    r = 0.5 * cost + 1.0
-    return (math.floor(cy - r), math.ceil(cy + r) + 1, math.floor(cx - r), math.ceil(cx + r) + 1)
-
-
-def _covers(outer: Box, inner: Box, shape: tuple[int, int]) -> bool:
-    inner = _clip_box(inner, shape)
-    return (
-        outer[0] <= inner[0]
-        and outer[1] >= inner[1]
-        and outer[2] <= inner[2]
-        and outer[3] >= inner[3]
-    )
+        targets = self._nodes(starts)
+        source = int(self._nodes(np.asarray(goal))[0])
+        work = self._work
+        work.run += 1
+        self.searches += 1
+        costs = np.asarray(
+            _astar(
+                self._flat,
+                self.shape[1] + 2,
+                source,
+                targets,
+                self.hscale,
+                self.landmarks,
+                np.ascontiguousarray(self.landmarks[targets]),
+                False,
+                work.gval,
+                work.parent,
+                work.mark,
+                work.run,
+            )
+        )
+        width = self.shape[1] + 2
+        paths: list[np.ndarray | None] = []
+        for t, c in zip(targets, costs, strict=True):
+            if not math.isfinite(float(c)):
+                paths.append(None)
+                continue
+            seq = np.asarray(_walk(work.parent, int(t)))
+            paths.append(np.stack([seq // width - 1, seq % width - 1], axis=1).astype(np.int64))
+        return paths, costs
 
 
 def paths_to_goal(
-    cost: np.ndarray,
-    lethal: np.ndarray,
-    goal: tuple[int, int],
-    starts: np.ndarray,
-    *,
-    margin: int = _CROP_MIN_CELLS,
-) -> tuple[list[np.ndarray | None], np.ndarray, int]:
+    cost: np.ndarray, lethal: np.ndarray, goal: tuple[int, int], starts: np.ndarray
+) -> tuple[list[np.ndarray | None], np.ndarray]:
     """Optimal paths from many starts to one goal, sharing one search from the goal.
 
-    The search runs on the bounding box of the starts and the goal grown by
-    ``margin`` cells. A start whose optimal path could leave that crop (its ellipse
-    box, module docstring) or that the crop does not connect is searched again on a
-    crop that covers what it needs, so every returned path is optimal on the full grid.
-
-    Args:
-        cost: (H, W) clearance cost per unit of travel.
-        lethal: (H, W) bool.
-        goal: (iy, ix) goal cell (passable).
-        starts: (K, 2) start cells (passable).
-        margin: first crop margin in cells.
-
     Returns:
-        Per start a (L, 2) int64 cell path start → goal or None when unreachable,
-        the (K,) path costs in cell units (inf when unreachable), and the number
-        of searches run.
+        Per start a (L, 2) int64 cell path start → goal or None when unreachable, and
+        the (K,) path costs in cell units (inf when unreachable).
     """
-    shape = (int(lethal.shape[0]), int(lethal.shape[1]))
-    full: Box = (0, shape[0], 0, shape[1])
-    starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
-    k = len(starts)
-    pts = np.vstack([starts, np.asarray(goal, dtype=np.int64)[None, :]])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    box = _clip_box(
-        (
-            int(lo[0]) - margin,
-            int(hi[0]) + margin + 1,
-            int(lo[1]) - margin,
-            int(hi[1]) + margin + 1,
-        ),
-        shape,
-    )
-    paths: list[np.ndarray | None] = [None] * k
-    costs = np.full(k, np.inf)
-    todo = np.arange(k)
-    searches = 0
-    while len(todo):
-        graph = GridGraph.build(cost, lethal, box)
-        got, got_cost = graph.paths_to(goal, starts[todo])
-        searches += 1
-        if box == full:
-            for i, p, c in zip(todo, got, got_cost, strict=True):
-                paths[i], costs[i] = p, c
-            break
-        need: list[Box] = []
-        redo: list[int] = []
-        for i, p, c in zip(todo, got, got_cost, strict=True):
-            s = (int(starts[i, 0]), int(starts[i, 1]))
-            if p is None:
-                # unreachable inside the crop says nothing about the full grid
-                need.append(full)
-                redo.append(int(i))
-                continue
-            want = _ellipse_box(s, goal, float(c))
-            if _covers(box, want, shape):
-                paths[i], costs[i] = p, c
-            else:
-                need.append(_clip_box(want, shape))
-                redo.append(int(i))
-        if not redo:
-            break
-        todo = np.asarray(redo, dtype=np.int64)
-        box = (
-            min(b[0] for b in need),
-            max(b[1] for b in need),
-            min(b[2] for b in need),
-            max(b[3] for b in need),
-        )
-    return paths, costs, searches
+    return GridSearch(cost, lethal).paths_to(goal, starts)
 
 
 def astar(
@@ -309,9 +387,7 @@ def astar(
         lethal: (H, W) bool, cells the path never enters.
         start: (iy, ix) start cell.
         goal: (iy, ix) goal cell.
-        window: restrict the search to this ``(y0, y1, x0, x1)`` box (half-open). When
-            None the search crops automatically and grows the crop until the result
-            is the optimum over the whole grid.
+        window: restrict the search to this ``(y0, y1, x0, x1)`` box (half-open).
 
     Returns:
         (K, 2) int64 cells (iy, ix) from start to goal inclusive, or None when the goal
@@ -321,24 +397,20 @@ def astar(
     shape = (int(lethal.shape[0]), int(lethal.shape[1]))
     s = (int(start[0]), int(start[1]))
     g = (int(goal[0]), int(goal[1]))
+    y0, y1, x0, x1 = (0, shape[0], 0, shape[1]) if window is None else window
+    y0, x0 = max(y0, 0), max(x0, 0)
+    y1, x1 = min(y1, shape[0]), min(x1, shape[1])
     for p in (s, g):
-        if not (0 <= p[0] < shape[0] and 0 <= p[1] < shape[1]) or lethal[p]:
+        if not (y0 <= p[0] < y1 and x0 <= p[1] < x1) or lethal[p]:
             return None
         if not math.isfinite(float(cost[p])):
             return None
     if s == g:
         return np.array([s], dtype=np.int64)
-    if window is not None:
-        box = _clip_box(window, shape)
-        graph = GridGraph.build(cost, lethal, box)
-        if not (graph.contains(np.array(s)) and graph.contains(np.array(g))):
-            return None
-        paths, _ = graph.paths_to(g, np.array([s]))
-        return paths[0]
-    d = math.hypot(s[0] - g[0], s[1] - g[1])
-    margin = max(_CROP_MIN_CELLS, math.ceil(_CROP_FRACTION * d))
-    found, _, _ = paths_to_goal(cost, lethal, g, np.array([s]), margin=margin)
-    return found[0]
+    search = GridSearch(cost[y0:y1, x0:x1], lethal[y0:y1, x0:x1])
+    paths, _ = search.paths_to((g[0] - y0, g[1] - x0), np.array([[s[0] - y0, s[1] - x0]]))
+    path = paths[0]
+    return None if path is None else path + np.array([y0, x0], dtype=np.int64)
 
 
 def path_length_m(cells: np.ndarray, resolution: float) -> float:

@@ -29,13 +29,12 @@ class LabelConfig:
         test_goal_min_m: test goals lie beyond this distance.
         test_goal_max_m: and within this cap.
         max_goal_tries: candidate draws per goal before giving up on it.
-        anchors_per_search: consecutive anchors that share one goal and so one
-            search from that goal (1 = an independent goal per anchor).
-        search_limit_factor: a shared search from a goal stops at this multiple of
-            the farthest anchor's straight-line distance, in typical cost units, plus
-            ``search_margin_m``; distances within the limit are exact, and anchors it
-            did not reach are searched again without a limit (speed, not labels).
-        search_margin_m: see ``search_limit_factor``.
+        anchors_per_search: consecutive anchors that share their goals and so one
+            search per goal (1 = independent goals per anchor); each goal is shared
+            by this many samples, so distinct goals are about 1 / this of all samples.
+        search_landmarks: distance fields from this many landmarks (anchors spread
+            along the drive) sharpen the A* heuristic (each costs one search of the
+            map; speed only, labels are the same optimal paths; 0 = octile alone).
         snap_radius_m: an anchor whose cell is lethal starts from the nearest free
             cell within this radius (else it is dropped).
         pull_margin_m: string-pulling keeps this extra clearance from lethal cells, so
@@ -61,9 +60,8 @@ class LabelConfig:
     test_goal_min_m: float = 50.0
     test_goal_max_m: float = 100.0
     max_goal_tries: int = 200
-    anchors_per_search: int = 32
-    search_limit_factor: float = 1.3
-    search_margin_m: float = 10.0
+    anchors_per_search: int = 3
+    search_landmarks: int = 4
     snap_radius_m: float = 0.5
     pull_margin_m: float = 0.2
     seed: int = 0

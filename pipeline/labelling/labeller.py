@@ -36,7 +36,7 @@ PLOT = "labels.png"
 OCCUPANCY = "occupancy.npz"
 INPUTS_KEY = "inputs_hash"
 #: bump when labelling logic changes what it writes, so re-runs do not skip stale labels
-STAGE_VERSION = "2"
+STAGE_VERSION = "3"
 
 
 @dataclass
@@ -50,6 +50,9 @@ class BagResult:
     samples: dict[str, int] = field(default_factory=dict)
     labels_dropped: Counter[str] = field(default_factory=Counter)
     goal_tries: Counter[str] = field(default_factory=Counter)
+    goal_bearing: Counter[str] = field(default_factory=Counter)
+    distinct_goals: int = 0
+    goals_ahead: dict[str, float | None] = field(default_factory=dict)
     searches: int = 0
     cloud_check: Counter[str] = field(default_factory=Counter)
     seconds: float = 0.0
@@ -67,6 +70,10 @@ class BagResult:
             "goal_draws_rejected": {
                 k: v for k, v in sorted(self.goal_tries.items()) if k != "accepted"
             },
+            "goal_bearing": dict(sorted(self.goal_bearing.items())),
+            "distinct_goals": self.distinct_goals,
+            "distinct_goal_share": round(self.distinct_goals / n, 3) if n else None,
+            "goals_ahead_share": dict(self.goals_ahead),
             "searches": self.searches,
             "own_cloud_check": dict(sorted(self.cloud_check.items())),
             "seconds": round(self.seconds, 3),
@@ -197,10 +204,18 @@ def label_bag(
         {k: v for k, v in labels.dropped.items() if k != "anchor_in_obstacle"}
     )
     result.goal_tries.update(labels.goal_tries)
+    result.goal_bearing.update(labels.goal_bearing)
+    result.distinct_goals = len({(float(x), float(y)) for x, y in labels.goal_xy})
     result.searches = labels.searches
     table = _table(folder.bag_id, anchors, labels, is_test, digest)
     split_col = table.column("split").to_pylist()
     result.samples = {TRAIN: split_col.count(TRAIN), TEST: split_col.count(TEST)}
+    ahead = np.asarray([float(g[0]) > 0 for g in table.column("goal_far").to_pylist()], dtype=bool)
+    splits = np.asarray(split_col)
+    result.goals_ahead = {
+        s: (round(float(ahead[splits == s].mean()), 3) if (splits == s).any() else None)
+        for s in (TRAIN, TEST)
+    }
     if table.num_rows == 0:
         raise MissingDataError(
             f"{where}: no label could be made ({_fmt(result.labels_dropped)}); "

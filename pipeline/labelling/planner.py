@@ -2,27 +2,21 @@
 
 Sharing. Consecutive anchors of the same split and the same free-space component
 are grouped ``anchors_per_search`` at a time. Each group draws ``goals_per_anchor``
-goals that satisfy the distance rule for every anchor of the group, and one search
-from each goal gives the optimal path from every anchor of the group to it
-(:meth:`GridGraph.paths_to`). With ``anchors_per_search: 1`` each anchor draws its
-own goals, which is the paper's protocol taken literally, at the cost of one search
-per label.
-
-Goals are drawn uniformly, without replacement, among the free cells (grid free and
-not lethal) in the allowed annulus around the group's first anchor, and re-drawn
-(up to ``max_goal_tries``) until one is reachable (same 4-connected passable
-component as the anchors: with corner cutting forbidden this is exactly
-reachability under the 8-connected moves), within the distance rule for every
-anchor of the group, not in a test block for train anchors, and not already used by
-the group. Rejections are counted by reason; ``unreachable`` counts goals re-sampled
-because no path exists.
+goals that satisfy the distance rule for every anchor of the group, stratified by
+bearing (:mod:`pipeline.labelling.goals`), and one A* search from each goal gives the
+optimal path from every anchor of the group to it (:meth:`GridSearch.paths_to`). So
+each goal is shared by ``anchors_per_search`` samples; with ``anchors_per_search: 1``
+each anchor draws its own goals, the paper's protocol taken literally, at the cost of
+one search per label.
 
 A label: the cell path, string-pulled with ``pull_margin_m`` of extra clearance,
 starting at the anchor's exact position, moved to the anchor frame, cut at
 ``max_arc_m`` and resampled to ``horizon`` waypoints. The polyline origin → w_1 → …
 → w_H is checked against the lethal grid every quarter cell; if the pulled path's
 chords fail, the un-pulled cell path is tried, and failing that the label is
-dropped (``label_collides``).
+dropped (``label_collides``). A train label that enters a test block is dropped
+(``train_label_in_test_block``). A group's labels of all its goals are finished and
+checked in one batch.
 """
 
 from __future__ import annotations
@@ -38,13 +32,14 @@ from scipy import ndimage
 from pipeline.geometry.obstacles import densify
 from pipeline.grids.occupancy_map import FREE
 from pipeline.labelling.astar import (
-    GridGraph,
+    GridSearch,
     arc_lengths,
     cut_and_resample,
     path_length_m,
     polylines_clear,
     string_pull_many,
 )
+from pipeline.labelling.goals import GroupPool, draw_slot_goal
 
 if TYPE_CHECKING:
     from pipeline.grids.occupancy_map import OccupancyMap
@@ -85,6 +80,8 @@ class Labels:
         goal_tries: rejection counts while drawing goals.
         dropped: labels dropped by reason.
         searches: number of graph searches.
+        goal_bearing: goals drawn ahead of / behind the robot, and slots that fell
+            back to the other half-plane (:mod:`pipeline.labelling.goals`).
     """
 
     anchor: np.ndarray
@@ -95,6 +92,7 @@ class Labels:
     goal_tries: Counter[str] = field(default_factory=Counter)
     dropped: Counter[str] = field(default_factory=Counter)
     searches: int = 0
+    goal_bearing: Counter[str] = field(default_factory=Counter)
 
 
 @dataclass
@@ -109,8 +107,9 @@ class MapContext:
     snap_dist_m: np.ndarray
     free_cells: np.ndarray
     free_xy: np.ndarray
-    graph: GridGraph
-    cost_scale: float
+    free_x: np.ndarray
+    free_y: np.ndarray
+    search: GridSearch
 
     @classmethod
     def build(cls, occ: OccupancyMap, cfg: LabelConfig) -> MapContext:
@@ -121,11 +120,9 @@ class MapContext:
             ndimage.binary_dilation(~passable, iterations=margin) if margin > 0 else ~passable
         )
         dist, index = ndimage.distance_transform_edt(~passable, return_indices=True)
-        finite = occ.cost[passable]
-        # typical cost per cell of travel, to turn a straight distance into a search limit
-        scale = 1.0 + float(np.median(finite)) if finite.size else 1.0
         # goal candidates: known free cells outside the inflation
         free_cells = np.argwhere((occ.grid == FREE) & passable)
+        free_xy = occ.cell_to_world(free_cells).astype(np.float32)
         return cls(
             occ=occ,
             passable=passable,
@@ -134,9 +131,10 @@ class MapContext:
             snap_index=np.asarray(index),
             snap_dist_m=np.asarray(dist) * occ.resolution,
             free_cells=free_cells,
-            free_xy=occ.cell_to_world(free_cells).astype(np.float32),
-            graph=GridGraph.build(occ.cost, occ.lethal),
-            cost_scale=scale,
+            free_xy=free_xy,
+            free_x=np.ascontiguousarray(free_xy[:, 0]),
+            free_y=np.ascontiguousarray(free_xy[:, 1]),
+            search=GridSearch(occ.cost, occ.lethal),
         )
 
     def start_cells(self, xy: np.ndarray, snap_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -222,58 +220,6 @@ def _group(order: np.ndarray, keys: np.ndarray, size: int) -> list[np.ndarray]:
     return groups
 
 
-def draw_goal(
-    ctx: MapContext,
-    anchors_xy: np.ndarray,
-    component: int,
-    rmin: float,
-    rmax: float,
-    avoid_test: BlockSplit | None,
-    used: list[tuple[int, int]],
-    rng: np.random.Generator,
-    max_tries: int,
-    tries: Counter[str],
-) -> tuple[int, int] | None:
-    """Draw one goal cell for a group of anchors (rules in the module docstring)."""
-    centre = anchors_xy[0]
-    d0 = np.hypot(ctx.free_xy[:, 0] - centre[0], ctx.free_xy[:, 1] - centre[1])
-    pool = np.flatnonzero((d0 >= rmin) & (d0 <= rmax))
-    if len(pool) == 0:
-        tries["no_free_cell_in_range"] += 1
-        return None
-    # draws without replacement, uniform over the free cells of the first anchor's annulus
-    picks = pool[rng.choice(len(pool), size=min(max_tries, len(pool)), replace=False)]
-    cells = ctx.free_cells[picks]
-    centres = ctx.free_xy[picks].astype(np.float64)
-    reach = ctx.component[cells[:, 0], cells[:, 1]] == component
-    d = np.linalg.norm(centres[:, None, :] - anchors_xy[None, :, :], axis=-1)
-    in_range = (d.min(axis=1) >= rmin) & (d.max(axis=1) <= rmax)
-    n = len(picks)
-    not_test = ~avoid_test.is_test(centres) if avoid_test is not None else np.ones(n, bool)
-    taken = {(int(a), int(b)) for a, b in used}
-    fresh = np.array([(int(p[0]), int(p[1])) not in taken for p in cells], dtype=bool)
-    checks = (
-        ("unreachable", reach),
-        ("out_of_range", in_range),
-        ("in_test_block", not_test),
-        ("duplicate", fresh),
-    )
-    good = reach & in_range & not_test & fresh
-    hit = int(np.argmax(good)) if good.any() else n
-    # count each rejected draw before the accepted one under its first failed check
-    failed = np.full(hit, "", dtype=object)
-    for name, ok in checks:
-        fresh_fail = ~ok[:hit] & (failed == "")
-        failed[fresh_fail] = name
-        if fresh_fail.any():
-            tries[name] += int(fresh_fail.sum())
-    if hit == n:
-        tries["exhausted"] += 1
-        return None
-    tries["accepted"] += 1
-    return (int(cells[hit, 0]), int(cells[hit, 1]))
-
-
 def plan_labels(
     ctx: MapContext,
     pose: np.ndarray,
@@ -295,16 +241,23 @@ def plan_labels(
     if (~ok).any():
         dropped["anchor_in_obstacle"] += int((~ok).sum()) * cfg.goals_per_anchor
     tries: Counter[str] = Counter()
+    bearing: Counter[str] = Counter()
     out_anchor: list[int] = []
     out_slot: list[int] = []
     out_goal: list[np.ndarray] = []
     out_traj: list[np.ndarray] = []
     out_len: list[float] = []
-    searches = 0
-    margin = max(1.0, cfg.search_margin_m / occ.resolution)
     order = np.flatnonzero(ok)
+    if len(order) and cfg.search_landmarks > 0 and ctx.search.landmarks.shape[1] == 0:
+        # landmarks spread along the drive: the searches end at anchors, and a landmark
+        # near the target gives the tightest bounds
+        pick = np.unique(np.linspace(0, len(order) - 1, cfg.search_landmarks).astype(np.int64))
+        ctx.search.add_landmarks(starts[order[pick]], cfg.search_landmarks)
+    searches0 = ctx.search.searches
     # group key: split and component, so a group shares one distance rule and one region
     key = comp * 2 + is_test.astype(np.int64)
+    # goals ahead / behind so far, per split (the slots ask for the side that has fewer)
+    sides = {True: [0, 0], False: [0, 0]}
     for grp in _group(order, key, cfg.anchors_per_search):
         test = bool(is_test[grp[0]])
         rmin, rmax = (
@@ -312,12 +265,23 @@ def plan_labels(
             if test
             else (cfg.train_goal_min_m, cfg.train_goal_max_m)
         )
-        axy = pose[grp, :2]
-        used: list[tuple[int, int]] = []
+        gpose = pose[grp]
+        pool = GroupPool.build(ctx, gpose[0], rmin, rmax)
+        used: set[tuple[int, int]] = set()
+        first_ahead = bool(rng.integers(2))
+        # every goal of the group: its anchors' paths, finished and checked in one batch
+        b_anchor: list[int] = []
+        b_slot: list[int] = []
+        b_goal: list[np.ndarray] = []
+        b_cells: list[np.ndarray] = []
+        side = sides[test]
         for slot in range(cfg.goals_per_anchor):
-            goal = draw_goal(
+            want = side[0] < side[1] if side[0] != side[1] else first_ahead == (slot % 2 == 0)
+            drawn = draw_slot_goal(
                 ctx,
-                axy,
+                gpose,
+                pool,
+                want,
                 int(comp[grp[0]]),
                 rmin,
                 rmax,
@@ -326,40 +290,49 @@ def plan_labels(
                 rng,
                 cfg.max_goal_tries,
                 tries,
+                bearing,
             )
-            if goal is None:
+            if drawn is None:
                 dropped["no_goal"] += len(grp)
                 continue
-            used.append(goal)
+            goal, ahead = drawn
+            side[0 if ahead else 1] += 1
+            used.add(goal)
             gxy = occ.cell_to_world(np.array(goal))
-            far = float(np.linalg.norm(axy - gxy, axis=1).max()) / occ.resolution
-            limit = cfg.search_limit_factor * ctx.cost_scale * far + margin
-            paths, _ = ctx.graph.paths_to(goal, starts[grp], limit=limit)
-            searches += 1
-            missing = [i for i, p in enumerate(paths) if p is None]
-            if missing:
-                # distances within the limit are exact; search the rest without one
-                again, _ = ctx.graph.paths_to(goal, starts[grp][missing])
-                searches += 1
-                for i, p in zip(missing, again, strict=True):
-                    paths[i] = p
-            reached = [i for i, p in enumerate(paths) if p is not None]
-            found = [p for p in paths if p is not None]
-            if len(found) < len(paths):
-                dropped["unreachable"] += len(paths) - len(found)
-            finished = finish_labels(ctx, pose[grp[reached]], found, cfg)
-            for a_idx, cells, (traj, why) in zip(grp[reached], found, finished, strict=True):
-                if traj is None:
-                    dropped[why] += 1
+            paths, _ = ctx.search.paths_to(goal, starts[grp])
+            for a_idx, cells in zip(grp, paths, strict=True):
+                if cells is None:
+                    dropped["unreachable"] += 1
                     continue
-                if not test and enters_test_block(split, pose[a_idx], traj, occ.resolution):
-                    dropped["train_label_in_test_block"] += 1
-                    continue
-                out_anchor.append(int(a_idx))
-                out_slot.append(slot)
-                out_goal.append(gxy)
-                out_traj.append(traj)
-                out_len.append(path_length_m(cells, occ.resolution))
+                b_anchor.append(int(a_idx))
+                b_slot.append(slot)
+                b_goal.append(gxy)
+                b_cells.append(cells)
+        if not b_anchor:
+            continue
+        anchors = np.asarray(b_anchor)
+        finished = finish_labels(ctx, pose[anchors], b_cells, cfg)
+        good: list[int] = []
+        trajs: list[np.ndarray] = []
+        for i, (traj, why) in enumerate(finished):
+            if traj is None:
+                dropped[why] += 1
+            else:
+                good.append(i)
+                trajs.append(traj)
+        if not test and good:
+            inside = enters_test_blocks(
+                split, pose[anchors[good]], np.asarray(trajs), occ.resolution
+            )
+            dropped["train_label_in_test_block"] += int(inside.sum())
+            good = [i for i, bad in zip(good, inside, strict=True) if not bad]
+            trajs = [t for t, bad in zip(trajs, inside, strict=True) if not bad]
+        for i, traj in zip(good, trajs, strict=True):
+            out_anchor.append(b_anchor[i])
+            out_slot.append(b_slot[i])
+            out_goal.append(b_goal[i])
+            out_traj.append(traj)
+            out_len.append(path_length_m(b_cells[i], occ.resolution))
     h = cfg.horizon
     return Labels(
         anchor=np.asarray(out_anchor, dtype=np.int64),
@@ -369,8 +342,25 @@ def plan_labels(
         astar_length_m=np.asarray(out_len, dtype=np.float64),
         goal_tries=tries,
         dropped=dropped,
-        searches=searches,
+        searches=ctx.search.searches - searches0,
+        goal_bearing=bearing,
     )
+
+
+def enters_test_blocks(
+    split: BlockSplit | None, poses: np.ndarray, trajs: np.ndarray, step: float
+) -> np.ndarray:
+    """(L,) bool: :func:`enters_test_block` of (L, 3) poses and (L, H, 2) labels at once."""
+    n = len(trajs)
+    if split is None or n == 0 or not split.test_blocks:
+        return np.zeros(n, dtype=bool)
+    dense = [
+        to_world(p, densify(np.vstack([np.zeros((1, 2)), t]), step))
+        for p, t in zip(poses, trajs, strict=True)
+    ]
+    hit = split.is_test(np.concatenate(dense))
+    owner = np.repeat(np.arange(n), [len(d) for d in dense])
+    return np.asarray(np.bincount(owner, weights=hit.astype(np.float64), minlength=n) > 0)
 
 
 def enters_test_block(

@@ -6,11 +6,14 @@ alone may pass through an obstacle that the sample's own LiDAR shows. PCR is sco
 against exactly those points, and the ground truth must score PCR 0.
 
 So every label is checked with the metric's test (:class:`Clearance`) against the
-obstacle points of its own sample cloud. A label that fails is planned again, from
-the same anchor to the same goal, on the map with that cloud's obstacle cells added
-and inflated like the map's (:func:`~pipeline.grids.occupancy.with_obstacles`), then
-string-pulled, cut and resampled as usual. If the new label still fails, or no path
-exists, the label is dropped (``label_hits_own_cloud``).
+obstacle points of its own sample cloud; the labels of one anchor share its cloud and
+are checked in one KD-tree query. A label that fails is planned again, from the same
+anchor to the same goal, on the map with that cloud's obstacle cells added and
+inflated like the map's (:func:`~pipeline.grids.occupancy.with_obstacles`; one
+stamped map per anchor, shared by all of its failing labels; cloud cells the map
+already has occupied change nothing and are skipped), then string-pulled, cut and
+resampled as usual. If the new label still fails, or no path exists, the label is
+dropped (``label_hits_own_cloud``).
 """
 
 from __future__ import annotations
@@ -22,16 +25,18 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
-from pipeline.geometry.obstacles import Clearance, obstacle_mask, path_hits
+from pipeline.geometry.obstacles import Clearance, densify, obstacle_mask, path_hits
 from pipeline.grids.occupancy import with_obstacles
-from pipeline.labelling.astar import astar, path_length_m
+from pipeline.grids.occupancy_map import OCCUPIED
+from pipeline.labelling.astar import path_length_m
 from pipeline.labelling.clouds import CloudSpec, iter_sample_clouds
 from pipeline.labelling.planner import (
     Labels,
     MapContext,
-    enters_test_block,
-    finish_label,
+    enters_test_blocks,
+    finish_labels,
     to_world,
 )
 
@@ -58,6 +63,25 @@ def hits(traj: np.ndarray, obstacles_xy: np.ndarray, check: Clearance) -> bool:
     return path_hits(path, obstacles_xy, check.collision_radius, check.densify_m)
 
 
+def hits_many(trajs: np.ndarray, obstacles_xy: np.ndarray, check: Clearance) -> np.ndarray:
+    """(L,) :func:`hits` of (L, H, 2) local labels against one cloud, one KD-tree query."""
+    n = len(trajs)
+    pts = np.asarray(obstacles_xy, dtype=np.float64).reshape(-1, 2)
+    if n == 0 or len(pts) == 0:
+        return np.zeros(n, dtype=bool)
+    dense = [densify(np.vstack([np.zeros((1, 2)), t]), check.densify_m) for t in trajs]
+    query = np.concatenate(dense)
+    # only points within reach of the labels can be hit: the tree holds just those
+    reach = float(np.sqrt((query**2).sum(axis=1).max())) + check.collision_radius
+    pts = pts[(pts**2).sum(axis=1) <= reach * reach]
+    if len(pts) == 0:
+        return np.zeros(n, dtype=bool)
+    d, _ = cKDTree(pts).query(query, k=1, distance_upper_bound=check.collision_radius)
+    owner = np.repeat(np.arange(n), [len(x) for x in dense])
+    bad = np.bincount(owner, weights=(d < check.collision_radius).astype(np.float64), minlength=n)
+    return np.asarray(bad > 0)
+
+
 def _stamped(
     ctx: MapContext,
     pose: np.ndarray,
@@ -70,6 +94,9 @@ def _stamped(
     occ = ctx.occ
     cells = occ.world_to_cell(to_world(pose, obstacles_xy.astype(np.float64)))
     cells = cells[occ.inside(cells)]
+    # a cell the map already has occupied adds no lethal cell and no cost: its
+    # inflation and clearance cost are in the map already
+    cells = cells[occ.grid[cells[:, 0], cells[:, 1]] != OCCUPIED]
     if len(cells) == 0:
         return ctx
     # redo the cost where the new cells change it: within the inflation plus five decay
@@ -92,7 +119,10 @@ def _stamped(
     pull = ctx.pull_blocked.copy()
     pull[win] |= ndimage.binary_dilation(blocked, iterations=margin) if margin > 0 else blocked
     return dataclasses.replace(
-        ctx, occ=dataclasses.replace(occ, grid=grid, lethal=lethal, cost=cost), pull_blocked=pull
+        ctx,
+        occ=dataclasses.replace(occ, grid=grid, lethal=lethal, cost=cost),
+        pull_blocked=pull,
+        search=ctx.search.patched((y0, y1, x0, x1), cost_w, lethal_w),
     )
 
 
@@ -114,27 +144,40 @@ def repair_labels(
         ``checked``, ``replanned`` and ``label_hits_own_cloud`` (dropped).
     """
     counts: Counter[str] = Counter()
-    keep = np.ones(len(labels.anchor), dtype=bool)
+    n = len(labels.anchor)
+    keep = np.ones(n, dtype=bool)
     traj = labels.traj.copy()
     length = labels.astar_length_m.copy()
-    for j, a in enumerate(labels.anchor):
-        counts["checked"] += 1
-        obst = obstacles[int(a)]
-        if not hits(traj[j], obst, check):
+    counts["checked"] += n
+    if n == 0:
+        return labels, counts
+    order = np.argsort(labels.anchor, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels.anchor[order])) + 1
+    res = ctx.occ.resolution
+    for rows in np.split(order, bounds):
+        a = int(labels.anchor[rows[0]])
+        obst = obstacles[a]
+        bad = rows[hits_many(traj[rows], obst, check)]
+        if len(bad) == 0:
             continue
         local = _stamped(ctx, pose[a], obst, cfg, *clearance_cost)
-        new = _replan(local, pose[a], labels.goal_xy[j], cfg)
-        res = ctx.occ.resolution
-        if (
-            new is not None
-            and not hits(new[0], obst, check)
-            and (is_test[a] or not enters_test_block(split, pose[a], new[0], res))
-        ):
-            traj[j], length[j] = new
-            counts["replanned"] += 1
-            continue
-        keep[j] = False
-        counts["label_hits_own_cloud"] += 1
+        new = _replan(local, pose[a], labels.goal_xy[bad], cfg)
+        ok = np.array([t is not None for t, _ in new], dtype=bool)
+        if ok.any():
+            trajs = np.stack([t for t, _ in new if t is not None])
+            clear = ~hits_many(trajs, obst, check)
+            if not is_test[a]:
+                clear &= ~enters_test_blocks(
+                    split, np.repeat(pose[a, None], len(trajs), 0), trajs, res
+                )
+            ok[np.flatnonzero(ok)] = clear
+        for j, good, (t, cost_m) in zip(bad, ok, new, strict=True):
+            if good and t is not None:
+                traj[j], length[j] = t, cost_m
+                counts["replanned"] += 1
+            else:
+                keep[j] = False
+                counts["label_hits_own_cloud"] += 1
     out = dataclasses.replace(
         labels,
         anchor=labels.anchor[keep],
@@ -147,22 +190,29 @@ def repair_labels(
 
 
 def _replan(
-    ctx: MapContext, pose: np.ndarray, goal_xy: np.ndarray, cfg: LabelConfig
-) -> tuple[np.ndarray, float] | None:
-    """A* from the anchor to the goal on ``ctx``'s map, finished like any label."""
+    ctx: MapContext, pose: np.ndarray, goals_xy: np.ndarray, cfg: LabelConfig
+) -> list[tuple[np.ndarray | None, float]]:
+    """A* from the anchor to each of (M, 2) goals on ``ctx``'s map, finished like any label."""
     occ = ctx.occ
     starts, ok = _start(ctx, pose, cfg)
+    out: list[tuple[np.ndarray | None, float]] = [(None, 0.0)] * len(goals_xy)
     if not ok:
-        return None
-    goal = occ.world_to_cell(np.asarray(goal_xy, dtype=np.float64))
-    start = (int(starts[0]), int(starts[1]))
-    cells = astar(occ.cost, occ.lethal, start, (int(goal[0]), int(goal[1])))
-    if cells is None:
-        return None
-    traj, _ = finish_label(ctx, pose, cells, cfg)
-    if traj is None:
-        return None
-    return traj, path_length_m(cells, occ.resolution)
+        return out
+    goals = occ.world_to_cell(np.asarray(goals_xy, dtype=np.float64).reshape(-1, 2))
+    found: list[int] = []
+    paths: list[np.ndarray] = []
+    for i, g in enumerate(goals):
+        got, _ = ctx.search.paths_to((int(g[0]), int(g[1])), starts[None, :])
+        if got[0] is not None:
+            found.append(i)
+            paths.append(got[0])
+    if not paths:
+        return out
+    finished = finish_labels(ctx, np.repeat(pose[None, :], len(paths), 0), paths, cfg)
+    for i, cells, (traj, _) in zip(found, paths, finished, strict=True):
+        if traj is not None:
+            out[i] = (traj, path_length_m(cells, occ.resolution))
+    return out
 
 
 def _start(ctx: MapContext, pose: np.ndarray, cfg: LabelConfig) -> tuple[np.ndarray, bool]:

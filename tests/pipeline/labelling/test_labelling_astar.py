@@ -1,4 +1,5 @@
-"""The A* planner: optimality against a brute-force Dijkstra, string-pulling, resampling."""
+"""The A* planner: optimality against a brute-force Dijkstra (plain, shared, with landmarks,
+on patched grids), string-pulling, resampling."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.labelling.astar import (
+    GridSearch,
     arc_lengths,
     astar,
     cut_and_resample,
@@ -128,7 +130,7 @@ def test_shared_search_equals_single_searches() -> None:
     cost = np.where(lethal, np.inf, rng.random(lethal.shape)).astype(np.float32)
     free = np.argwhere(~lethal)
     starts = free[rng.choice(len(free), 12, replace=False)]
-    paths, costs, _ = paths_to_goal(cost, lethal, (40, 40), starts, margin=2)
+    paths, costs = paths_to_goal(cost, lethal, (40, 40), starts)
     for s, p, c in zip(starts, paths, costs, strict=True):
         ref = brute_force_cost(cost, lethal, (int(s[0]), int(s[1])), (40, 40))
         if p is None:
@@ -136,6 +138,80 @@ def test_shared_search_equals_single_searches() -> None:
             continue
         assert tuple(p[0]) == tuple(s) and tuple(p[-1]) == (40, 40)
         assert c == pytest.approx(ref) and path_cost(cost, p) == pytest.approx(ref)
+
+
+def brute_force_field(cost: np.ndarray, lethal: np.ndarray, s: tuple[int, int]) -> np.ndarray:
+    """Every cell's cost from ``s`` by the textbook Dijkstra (inf where unreachable)."""
+    h, w = lethal.shape
+    out = np.full((h, w), math.inf)
+    for y in range(h):
+        for x in range(w):
+            if not lethal[y, x]:
+                out[y, x] = brute_force_cost(cost, lethal, s, (y, x))
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(grids, st.integers(0, 3), st.integers(1, 4))
+def test_landmark_multi_target_search_equals_brute_force(
+    spec: tuple[int, int, float, int], n_landmarks: int, n_targets: int
+) -> None:
+    """The fast search (landmark heuristic, several targets, work arrays reused across
+    runs) returns the reference Dijkstra's cost for every target, on the grid and on a
+    patched copy whose costs only grew (the landmarks kept as bounds)."""
+    h, w, density, seed = spec
+    rng = np.random.default_rng(seed)
+    lethal = rng.random((h, w)) < density
+    cost = np.where(lethal, np.inf, rng.random((h, w)) * 3).astype(np.float32)
+    free = np.argwhere(~lethal)
+    if len(free) < 2:
+        return
+    search = GridSearch(cost, lethal)
+    if n_landmarks:
+        search.add_landmarks(free[rng.choice(len(free), 1)], n_landmarks)
+    for grid_cost, grid_lethal, srch in _with_patch(search, cost, lethal, rng):
+        for _ in range(2):
+            g = tuple(int(v) for v in free[rng.integers(len(free))])
+            starts = free[rng.choice(len(free), min(n_targets, len(free)), replace=False)]
+            paths, costs = srch.paths_to(g, starts)  # type: ignore[arg-type]
+            ref = brute_force_field(grid_cost, grid_lethal, g)  # type: ignore[arg-type]
+            for st_, p, c in zip(starts, paths, costs, strict=True):
+                r = ref[st_[0], st_[1]]
+                if p is None:
+                    assert math.isinf(r)
+                    continue
+                assert c == pytest.approx(r, rel=1e-9, abs=1e-9)
+                assert tuple(p[0]) == tuple(st_) and tuple(p[-1]) == g
+                check_moves(grid_lethal, p)
+                assert path_cost(grid_cost, p) == pytest.approx(r, rel=1e-9, abs=1e-9)
+
+
+def _with_patch(
+    search: GridSearch, cost: np.ndarray, lethal: np.ndarray, rng: np.random.Generator
+) -> list[tuple[np.ndarray, np.ndarray, GridSearch]]:
+    """The grid itself, and a copy with a window made costlier and partly lethal."""
+    h, w = lethal.shape
+    y0, x0 = int(rng.integers(h)), int(rng.integers(w))
+    y1, x1 = min(h, y0 + 4), min(w, x0 + 4)
+    cost2, lethal2 = cost.copy(), lethal.copy()
+    cost2[y0:y1, x0:x1] += 2.0
+    lethal2[y0:y1, x0:x1] |= rng.random((y1 - y0, x1 - x0)) < 0.3
+    cost2 = np.where(lethal2, np.inf, cost2).astype(np.float32)
+    patched = search.patched((y0, y1, x0, x1), cost2[y0:y1, x0:x1], lethal2[y0:y1, x0:x1])
+    assert patched.landmarks.shape == search.landmarks.shape  # costs only grew: kept
+    return [(cost, lethal, search), (cost2, lethal2, patched)]
+
+
+def test_landmark_fields_are_exact_distances() -> None:
+    rng = np.random.default_rng(5)
+    lethal = rng.random((30, 30)) < 0.25
+    lethal[0, 0] = False
+    cost = np.where(lethal, np.inf, rng.random((30, 30))).astype(np.float32)
+    search = GridSearch(cost, lethal)
+    search.add_landmarks(np.array([[0, 0]]), 2)
+    field = search.landmarks[:, 0].reshape(32, 32)[1:-1, 1:-1]
+    ref = brute_force_field(cost, lethal, (0, 0))
+    np.testing.assert_allclose(field, ref, rtol=1e-9)
 
 
 def test_unreachable_and_lethal_endpoints_give_none() -> None:

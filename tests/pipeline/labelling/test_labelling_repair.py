@@ -10,7 +10,7 @@ from label_world import corridor_map
 from pipeline.geometry.obstacles import Clearance
 from pipeline.labelling.config import LabelConfig
 from pipeline.labelling.planner import Labels, MapContext, to_local
-from pipeline.labelling.repair import hits, repair_labels
+from pipeline.labelling.repair import hits, hits_many, repair_labels
 
 CHECK = Clearance()
 CFG = LabelConfig()
@@ -80,3 +80,14 @@ def test_label_is_dropped_when_the_cloud_blocks_every_way() -> None:
     )
     assert counts == Counter(checked=1, label_hits_own_cloud=1)
     assert len(out.anchor) == 0
+
+
+def test_batched_check_equals_one_by_one() -> None:
+    rng = np.random.default_rng(2)
+    obst = rng.uniform(-20, 20, (400, 2)).astype(np.float32)
+    trajs = np.cumsum(rng.normal(0.4, 0.3, (40, 16, 2)), axis=1)
+    got = hits_many(trajs, obst, CHECK)
+    want = np.array([hits(t, obst, CHECK) for t in trajs])
+    np.testing.assert_array_equal(got, want)
+    assert got.any() and not got.all()
+    assert not hits_many(trajs, np.zeros((0, 2), np.float32), CHECK).any()
