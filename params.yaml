@@ -6,16 +6,23 @@
 bags:
   - data/sim/*.mcap
 
+# Profiles: this file is the `quick` profile (the default `dvc repro`). The `bench`
+# profile (more worlds, longer drives) is the same chain with the overrides listed in
+# README "Profiles" (`dvc exp run -S ...`).
 simulate:
   seed: 7
-  worlds: 2
-  duration_s: 150.0
+  # 3 wandering drives of 400 s: about 1,100 distinct 1 m places, so that train holds
+  # >= 800 and test >= 200 (docs/DECISIONS.md "Default parameters")
+  worlds: 3
+  duration_s: 400.0
   out: data/sim
   # `dvc repro` only reads the standalone .mcap (see `bags:`); the other three formats
   # (bag, ros2_sqlite3, ros2_mcap) hold the same drive and are written by the tests.
   formats: [mcap]
-  azimuth_step_deg: 0.2
-  rate_hz: 10.0
+  # a VLP-16 at 5 Hz with every second firing column: the cost of the whole data chain
+  # is per point and per scan, and it limits how many places the default holds
+  azimuth_step_deg: 0.4
+  rate_hz: 5.0
   odom_hz: 50.0
   # the teleoperator's hard left-right swerves: enough of them that the challenge
   # subset's "expert jerk > 5 m/s^3" criterion fires on test samples
@@ -89,7 +96,7 @@ map:
 
 label:
   lidar_hz: 3.0             # anchors per second (the paper's LiDAR rate)
-  goals_per_anchor: 5       # samples per anchor
+  goals_per_anchor: 2       # samples per anchor (places, not goals, are what the default lacks)
   train_goal_max_m: 60.0    # train goals within this distance
   test_goal_min_m: 50.0     # test goals beyond this distance
   test_goal_max_m: 100.0    # ... and within this cap

@@ -1,9 +1,12 @@
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
@@ -17,8 +20,7 @@ from drift.data import ShardDataset, collate, load_stats
 from drift.models.registry import build_planner
 from drift.train import lr_factor, train_config
 
-if TYPE_CHECKING:
-    from pathlib import Path
+ROOT = Path(__file__).resolve().parents[2]
 
 TINY_MODEL = {
     "ssp": {"hidden": 16, "layers": 2, "max_nodes": 64, "env_dim": 32, "vel_channels": 8},
@@ -27,34 +29,53 @@ TINY_MODEL = {
 }
 
 
-def test_overfits_one_small_batch(tiny_dataset: Path) -> None:
+def _shipped(preset: str = "quick") -> Any:
+    """The train config a `dvc repro` row gets: params.yaml's train section and preset."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    return train_config(params["train"], preset)
+
+
+def test_overfits_a_few_line_hit_samples_with_the_shipped_config(tiny_dataset: Path) -> None:
+    """DRIFT as `dvc repro` builds it (the quick preset's model and loss, target_anchor
+    off) fits four samples whose straight line to the goal hits a post: it reaches their
+    goals and goes round the posts."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         torch.manual_seed(0)
-        ds = ShardDataset(tiny_dataset, "train")
-        batch = collate([ds[i] for i in range(4)])
+        cfg = _shipped()
+        ds = ShardDataset(tiny_dataset, "train", dataclasses.replace(cfg.data, augment=False))
+        mcfg = M.MetricsConfig()
+        rows = [ds[i] for i in range(len(ds))]
+        goal = np.stack([r["goal"] for r in rows])
+        line = M.collisions(M.straight_line(goal), [r["obstacles"] for r in rows], 0.3)
+        hits = [r for r, h in zip(rows, line, strict=True) if h][:4]
+        assert len(hits) == 4
+        batch = collate(hits)
         rep = {k: v.repeat(4, *([1] * (v.dim() - 1))) for k, v in batch.items()}
-        p = build_planner(
-            "drift", None, {**TINY_MODEL, "loss": {"imit": 1.0}}, load_stats(tiny_dataset)
-        )
+        model_cfg = {**cfg.model, "loss": dataclasses.asdict(cfg.loss)}
+        assert model_cfg["target_anchor"] is False
+        p = build_planner("drift", None, model_cfg, load_stats(tiny_dataset))
         steps = 300
         opt = torch.optim.AdamW(p.parameters(), lr=1e-2, weight_decay=0.0)
         sched = torch.optim.lr_scheduler.LambdaLR(
             opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps))
         )
-        for _ in range(steps):
+        for step in range(steps):
             p.train()
-            loss = p.loss(rep)["loss"]
+            loss = p.loss(rep, cfg.loss.stage(1 if step < steps // 2 else 2))["loss"]
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(p.parameters(), 1.0)
             opt.step()
             sched.step()
         p.eval()
-        plan = p.sample(batch, steps=5, generator=torch.Generator().manual_seed(0)).numpy()
+        plan = p.sample(batch, steps=10, generator=torch.Generator().manual_seed(0)).numpy()
         fde = M.fde(plan, batch["goal"].numpy())
-        assert float(fde.mean()) < 0.05, fde
+        assert float(fde.mean()) < 0.15, fde
+        obst = [r["obstacles"] for r in hits]
+        collided = M.collisions(plan, obst, mcfg.collision_radius, mcfg.densify_m)
+        assert not collided.any(), collided
     finally:
         torch.set_num_threads(threads)
 

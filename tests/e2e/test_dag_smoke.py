@@ -20,7 +20,8 @@ def _tiny(params: dict[str, Any]) -> dict[str, Any]:
     p = json.loads(json.dumps(params))
     p["simulate"].update(worlds=1, duration_s=14.0, formats=["mcap"], seed=3)
     p["label"].update(goals_per_anchor=2, test_goal_min_m=6.0, train_goal_max_m=30.0)
-    p["split"].update(block_m=8.0, test_fraction=0.5)
+    # a 14 s wander stays within a few metres: small blocks, so both splits get anchors
+    p["split"].update(block_m=4.0, test_fraction=0.5)
     # every test sample is "challenging", so the challenge split is never empty here
     p["challenge"].update(width_m=100.0)
     quick = p["train"]["presets"]["quick"]
