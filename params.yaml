@@ -157,8 +157,10 @@ train:
     coll: 1.0
     stage2_smooth_mult: 2.0
     stage2_coll_mult: 3.0
-    r_safe: 0.3
+    r_safe: 0.45            # metrics.collision_radius 0.3 + a 0.15 m margin
     dtw_gamma: 0.1
+    coll_step_m: 0.1        # L_coll along the densified path (null: the paper's waypoints only)
+    aux_t_power: 0.5        # imit/smooth/coll of a row weighted by alpha_bar_t^0.5
   # the paper's output form for every row: waypoints straight from the network. `true`
   # predicts a residual around the straight line to the goal, which makes FDE nearly
   # free for deterministic regressors (BC FDE 0.002 m) and hides DTG's missed goals.
@@ -170,6 +172,10 @@ train:
     obstacle_z_min: 0.2
     obstacle_z_max: 1.5
     val_fraction: 0.1
+    obstacle_share: 0.5     # the point cap keeps obstacle points first, up to half of it
+    augment: true           # random yaw rotation and mirroring of training rows
+    augment_yaw_deg: 180.0
+    augment_mirror: true
   presets:
     quick:
       epochs: 15
@@ -190,11 +196,11 @@ train:
       val_steps: 10
       checkpoint_every: 100
       model:
-        ssp: {voxel_m: 0.2, max_nodes: 128, k: 8, hidden: 32, layers: 3, env_dim: 64, vel_channels: 16}
+        ssp: {selection: pillars, max_nodes: 256, pillar_m: 0.4, ground_pillar_m: 2.0, region_m: 16.0, ground_share: 0.2, k: 8, hidden: 32, layers: 3, env_dim: 64, vel_channels: 16}
         # the w/o-GNN ablation's BEV U-Net at a capacity comparable to SSP's (37k vs 145k
         # parameters at the BEV defaults)
         bev: {hidden: 8, env_dim: 64, vel_channels: 16}
-        gtgru: {hidden: 64, attn_dim: 32, k_env: 16}
+        gtgru: {hidden: 64, attn_dim: 32, k_env: 16, self_condition: true, geometry: true}
         diffusion: {steps: 100}
     # quick's model and loss at 2,000 steps on one core (~8 min per row here): how far
     # the ordering moves with training budget, outside the 20-minute default DAG
@@ -215,9 +221,9 @@ train:
       val_steps: 10
       checkpoint_every: 500
       model:
-        ssp: {voxel_m: 0.2, max_nodes: 128, k: 8, hidden: 32, layers: 3, env_dim: 64, vel_channels: 16}
+        ssp: {selection: pillars, max_nodes: 256, pillar_m: 0.4, ground_pillar_m: 2.0, region_m: 16.0, ground_share: 0.2, k: 8, hidden: 32, layers: 3, env_dim: 64, vel_channels: 16}
         bev: {hidden: 8, env_dim: 64, vel_channels: 16}
-        gtgru: {hidden: 64, attn_dim: 32, k_env: 16}
+        gtgru: {hidden: 64, attn_dim: 32, k_env: 16, self_condition: true, geometry: true}
         diffusion: {steps: 100}
     paper:
       epochs: 200
@@ -235,8 +241,8 @@ train:
       checkpoint_every: 1000
       data: {max_points: 16384, max_obstacles: 4096, cache: false}
       model:
-        ssp: {voxel_m: 0.2, max_nodes: 1024, k: 8, hidden: 128, layers: 4, env_dim: 256}
-        gtgru: {hidden: 256, attn_dim: 128, k_env: 32}
+        ssp: {selection: pillars, max_nodes: 1024, pillar_m: 0.3, region_m: 16.0, k: 8, hidden: 128, layers: 4, env_dim: 256}
+        gtgru: {hidden: 256, attn_dim: 128, k_env: 32, self_condition: true, geometry: true}
         diffusion: {steps: 100}
 
 eval:
@@ -248,6 +254,9 @@ eval:
   plot_samples: 12
   device: auto
   threads: 1
+  spread_samples: 128       # rows re-planned with seed + 1 for plan_spread_m
+  train_max_samples: 256    # the train split is scored on this many rows (memorising vs not seeing)
+  visibility_radius_m: 0.5  # encoder_visibility: a line's first hit within this of a node
 
 plan:
   sampler: ddim

@@ -186,7 +186,11 @@ def collect_runs(runs_dir: Path) -> list[RunResult]:
                     "remove or rename one of the two runs"
                 )
             seen[key] = path
-            results.append(RunResult(method, split, metrics, path.parent.parent, path.parent))
+            run_dir = path.parent.parent
+            summary = _train_summary(run_dir)
+            if "samples_per_s" in summary:
+                metrics = {**metrics, "train_samples_per_s": summary["samples_per_s"]}
+            results.append(RunResult(method, split, metrics, run_dir, path.parent))
     if not results:
         raise InputNotFoundError(
             f"{runs_dir}: no */eval_test/metrics.json or */eval_challenge/metrics.json; "
@@ -226,7 +230,7 @@ DIAGNOSTICS: tuple[tuple[str, str, str, int], ...] = (
     ("PCR, train (%)", "train", "PCR", 2),
     ("PCR line hits, train (%)", "train", "PCR_line_hits", 1),
     ("FDE, train (m)", "train", "FDE", 3),
-    ("training samples/s", "run", "samples_per_s", 1),
+    ("training samples/s", "test", "train_samples_per_s", 1),
 )
 
 
@@ -348,10 +352,8 @@ def render_diagnostics(results: Sequence[RunResult]) -> str:
     out.append("| Method | " + " | ".join(h for h, _, _, _ in DIAGNOSTICS) + " |")
     out.append("|---|" + "---:|" * len(DIAGNOSTICS))
     for r in rows:
-        run = _train_summary(r.run_dir)
         cells = [
-            _fmt((run if split == "run" else by.get((r.method.slug, split), {})).get(key), d)
-            for _, split, key, d in DIAGNOSTICS
+            _fmt(by.get((r.method.slug, split), {}).get(key), d) for _, split, key, d in DIAGNOSTICS
         ]
         out.append(f"| {r.method.label} | " + " | ".join(cells) + " |")
     note = (
@@ -398,8 +400,30 @@ def results_json(results: Sequence[RunResult]) -> dict[str, Any]:
     return out
 
 
-def update_readme(readme: Path, block: str) -> None:
-    """Replace the text between the results markers of ``readme`` by ``block``.
+def results_from_json(path: Path) -> list[RunResult]:
+    """The rows of a ``results.json`` written by :func:`results_json`, as RunResults.
+
+    ``render_markdown(results_from_json(p))`` is the block ``drift report`` pasted, so the
+    README can be checked against the committed JSON without the runs folder.
+    """
+    data = json.loads(Path(path).read_text())
+    out: list[RunResult] = []
+    for split, rows in data.items():
+        for entry in rows.values():
+            metrics = {k: v for k, v in entry.items() if k not in ("label", "run")}
+            metrics["split"] = split
+            method = method_for(
+                str(metrics["model"]), metrics.get("ablate"), metrics.get("variant")
+            )
+            run_dir = Path(path).parent / str(entry.get("run", method.slug))
+            out.append(RunResult(method, split, metrics, run_dir, run_dir / f"eval_{split}"))
+    return out
+
+
+def update_readme(
+    readme: Path, block: str, start: str = README_START, end: str = README_END
+) -> None:
+    """Replace the text between the ``start``/``end`` markers of ``readme`` by ``block``.
 
     A README without the markers gets a ``## Results`` section with them at the end.
 
@@ -410,17 +434,25 @@ def update_readme(readme: Path, block: str) -> None:
     if not readme.exists():
         raise InputNotFoundError(f"{readme}: README not found; pass --readme-path")
     text = readme.read_text()
-    starts, ends = text.count(README_START), text.count(README_END)
+    starts, ends = text.count(start), text.count(end)
     if starts == 0 and ends == 0:
-        text = text.rstrip("\n") + f"\n\n## Results\n\n{README_START}\n{README_END}\n"
-    elif starts != 1 or ends != 1 or text.index(README_START) > text.index(README_END):
+        text = text.rstrip("\n") + f"\n\n## Results\n\n{start}\n{end}\n"
+    elif starts != 1 or ends != 1 or text.index(start) > text.index(end):
         raise ValidationError(
-            f"{readme}: expected one '{README_START}' followed by one '{README_END}'; "
+            f"{readme}: expected one '{start}' followed by one '{end}'; "
             "fix the markers by hand, then re-run `drift report --readme`"
         )
-    head, rest = text.split(README_START, 1)
-    _, tail = rest.split(README_END, 1)
-    write_text(readme, f"{head}{README_START}\n{block.strip()}\n{README_END}{tail}")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    write_text(readme, f"{head}{start}\n{block.strip()}\n{end}{tail}")
+
+
+def readme_block(readme: Path, start: str = README_START, end: str = README_END) -> str | None:
+    """The text between the markers of ``readme`` (stripped), or None without markers."""
+    text = Path(readme).read_text()
+    if start not in text or end not in text:
+        return None
+    return text.split(start, 1)[1].split(end, 1)[0].strip()
 
 
 # --------------------------------------------------------------------------- plots
@@ -720,8 +752,14 @@ def write_report(cfg: ReportConfig, *, readme: bool = False, grid: bool = True) 
         png = write_trajectory_grid(results, cfg, plots)
         if png is not None:
             written.append(png)
+    from drift.figures import FIGURES_END, FIGURES_START, render_figures, write_dataset_summary
+
+    write_dataset_summary(Path(cfg.dataset), out)
+    figures = render_figures(out)
+    write_text(out / "figures.md", "# Measured figures\n\n" + figures)
     if readme:
         update_readme(Path(cfg.readme), markdown)
+        update_readme(Path(cfg.readme), figures, FIGURES_START, FIGURES_END)
     return ReportOutputs(out / "results.md", out / "results.json", written, len(results))
 
 

@@ -193,6 +193,12 @@ def test_write_report_files(tmp_path: Path) -> None:
     for png in ("success_vs_fde.png", "fde_jerk.png"):
         assert (plots / png).read_bytes()[:4] == b"\x89PNG"
     assert set(out.plots) >= {plots / "fde_jerk.json", plots / "success_vs_fde_challenge.csv"}
+    # the committed JSON gives back the tables (what the README check renders from)
+    from drift.report import results_from_json
+
+    again = render_markdown(results_from_json(tmp_path / "reports" / "results.json"))
+    assert again == render_markdown(collect_runs(tmp_path / "runs"))
+    assert (tmp_path / "reports" / "figures.md").is_file()
 
 
 def test_readme_block_replaced_idempotently(tmp_path: Path) -> None:
