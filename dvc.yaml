@@ -225,10 +225,16 @@ stages:
         - runs/drift_scene_shuffled/eval_${item}/metrics.json:
             cache: false
   report:
-    cmd: drift report runs --out reports --dataset dataset --params params.yaml
+    cmd: drift report runs --out ${report.out} --dataset dataset --params params.yaml
     deps:
       - drift/report.py
+      - drift/figures.py
       - dataset/challenge
+      - dataset/meta
+      - reports/pipeline/register.json
+      - reports/pipeline/map.json
+      - reports/pipeline/label.json
+      - reports/challenge/challenge.json
       - runs/drift/model.pt
       - runs/drift/config.json
       - runs/drift/eval_test/metrics.json
@@ -292,11 +298,15 @@ stages:
     params:
       - report
     outs:
-      - reports/results.md:
+      - ${report.out}/results.md:
           cache: false
-      - reports/results.json:
+      - ${report.out}/results.json:
           cache: false
-      - reports/plots:
+      - ${report.out}/figures.md:
+          cache: false
+      - ${report.out}/dataset.json:
+          cache: false
+      - ${report.out}/plots:
           cache: false
 
 plots:

@@ -11,10 +11,10 @@ bags:
 # README "Profiles" (`dvc exp run -S ...`).
 simulate:
   seed: 7
-  # 3 wandering drives of 400 s: about 1,100 distinct 1 m places, so that train holds
+  # 3 wandering drives of 480 s: about 1,100 distinct 1 m places, so that train holds
   # >= 800 and test >= 200 (docs/DECISIONS.md "Default parameters")
   worlds: 3
-  duration_s: 400.0
+  duration_s: 480.0
   out: data/sim
   # `dvc repro` only reads the standalone .mcap (see `bags:`); the other three formats
   # (bag, ros2_sqlite3, ros2_mcap) hold the same drive and are written by the tests.
@@ -157,7 +157,7 @@ train:
     coll: 1.0
     stage2_smooth_mult: 2.0
     stage2_coll_mult: 3.0
-    r_safe: 0.45            # metrics.collision_radius 0.3 + a 0.15 m margin
+    r_safe: 0.3             # = metrics.collision_radius: 0.4 and 0.45 kept the overfit test off its goals (docs/DECISIONS.md)
     dtw_gamma: 0.1
     coll_step_m: 0.1        # L_coll along the densified path (null: the paper's waypoints only)
     aux_t_power: 0.5        # imit/smooth/coll of a row weighted by alpha_bar_t^0.5

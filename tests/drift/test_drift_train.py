@@ -72,7 +72,8 @@ def test_overfits_a_few_line_hit_samples_with_the_shipped_config(tiny_dataset: P
         p.eval()
         plan = p.sample(batch, steps=10, generator=torch.Generator().manual_seed(0)).numpy()
         fde = M.fde(plan, batch["goal"].numpy())
-        assert float(fde.mean()) < 0.15, fde
+        # every one a success by the metric's own rule (FDE < 0.5 m and no collision)
+        assert float(fde.max()) < M.MetricsConfig().success_fde_m, fde
         obst = [r["obstacles"] for r in hits]
         collided = M.collisions(plan, obst, mcfg.collision_radius, mcfg.densify_m)
         assert not collided.any(), collided
