@@ -68,17 +68,12 @@ def _batch(xyz: np.ndarray, cfg: DataConfig) -> dict[str, torch.Tensor]:
 def test_pillar_nodes_reach_the_far_obstacles_the_nearest_voxels_miss() -> None:
     xyz = _cloud(np.random.default_rng(1))
     batch = _batch(xyz, DataConfig(max_points=4096))
-    cent, _, top, flag, mask = pillar_nodes(
-        batch["points"],
-        batch["points_mask"],
-        batch["points_hag"],
-        batch["points_obst"],
-        max_nodes=64,
-        pillar_m=0.4,
-        ground_pillar_m=2.0,
-        region_m=16.0,
-        ground_share=0.25,
-    )
+
+    def pillars(cap: int) -> tuple[torch.Tensor, ...]:
+        keys = ("points", "points_mask", "points_hag", "points_obst")
+        return pillar_nodes(*(batch[k] for k in keys), cap, 0.4, 2.0, 16.0, 0.25)
+
+    cent, _, top, flag, mask = pillars(64)
     xy = cent[0, mask[0], :2].numpy()
     is_obst = flag[0, mask[0]].numpy() > 0.5
     # the post 10 m ahead and the wall 14 m away are both among the nodes
@@ -91,17 +86,7 @@ def test_pillar_nodes_reach_the_far_obstacles_the_nearest_voxels_miss() -> None:
     assert np.all(np.linalg.norm(xy, axis=1) <= 16.0 + 1e-4)
     assert np.all(top[0, mask[0]].numpy()[is_obst] >= 0.2)
     # with a cap below the obstacle columns, the ground keeps its reserve
-    _, _, _, flag2, mask2 = pillar_nodes(
-        batch["points"],
-        batch["points_mask"],
-        batch["points_hag"],
-        batch["points_obst"],
-        max_nodes=20,
-        pillar_m=0.4,
-        ground_pillar_m=2.0,
-        region_m=16.0,
-        ground_share=0.25,
-    )
+    _, _, _, flag2, mask2 = pillars(20)
     kept = flag2[0, mask2[0]].numpy() > 0.5
     assert int(mask2.sum()) == 20 and int(kept.sum()) == 15 and int((~kept).sum()) == 5
     # nearest voxels (the paper's cap) keep only ground near the robot
