@@ -199,21 +199,17 @@ def first_line_hits(
     goal: np.ndarray, obstacles: list[np.ndarray], mcfg: M.MetricsConfig, m: int
 ) -> list[np.ndarray | None]:
     """Per sample, the first point of the densified straight line (origin → goal) that
-    lies within the collision radius of an obstacle point, or None where the line is clear."""
-    from scipy.spatial import cKDTree
+    lies within the collision radius of an obstacle point (PCR's test), or None where the
+    line is clear."""
+    from pipeline.geometry.obstacles import first_hit
 
     lines = M.with_origin(M.straight_line(goal, m))
-    out: list[np.ndarray | None] = []
-    for line, obst in zip(lines, obstacles, strict=True):
-        pts = np.asarray(obst).reshape(-1, 3)[:, :2]
-        if len(pts) == 0:
-            out.append(None)
-            continue
-        dense = M.densify(line, mcfg.densify_m)
-        d, _ = cKDTree(pts).query(dense, k=1, distance_upper_bound=mcfg.collision_radius)
-        hit = np.flatnonzero(d < mcfg.collision_radius)
-        out.append(dense[hit[0]] if len(hit) else None)
-    return out
+    return [
+        first_hit(
+            line, np.asarray(obst).reshape(-1, 3)[:, :2], mcfg.collision_radius, mcfg.densify_m
+        )
+        for line, obst in zip(lines, obstacles, strict=True)
+    ]
 
 
 def encoder_visibility(

@@ -28,7 +28,8 @@ FIGURES_END = "<!-- figures:end -->"
 DATASET_SUMMARY = "dataset.json"
 
 
-def _load(path: Path) -> dict[str, Any]:
+def load_json_or_empty(path: Path) -> dict[str, Any]:
+    """A JSON object file, or {} when it is absent, unreadable or not an object."""
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -41,8 +42,8 @@ def write_dataset_summary(dataset: Path, out: Path) -> Path | None:
     dataset has no meta/ files; an existing summary is then kept)."""
     from pipeline.atomic import write_json
 
-    info = _load(dataset / "meta" / "info.json")
-    stats = _load(dataset / "meta" / "stats.json")
+    info = load_json_or_empty(dataset / "meta" / "info.json")
+    stats = load_json_or_empty(dataset / "meta" / "stats.json")
     if not info and not stats:
         return None
     summary = {
@@ -97,8 +98,8 @@ def _dataset_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
 def render_figures(reports: Path) -> str:
     """The markdown table of measured figures from the JSON files under ``reports``."""
     rows: list[tuple[str, str]] = []
-    rows += _dataset_rows(_load(reports / DATASET_SUMMARY))
-    challenge = _load(reports / "challenge" / "challenge.json")
+    rows += _dataset_rows(load_json_or_empty(reports / DATASET_SUMMARY))
+    challenge = load_json_or_empty(reports / "challenge" / "challenge.json")
     if challenge:
         crit = challenge.get("criteria") or {}
         parts = ", ".join(
@@ -114,7 +115,7 @@ def render_figures(reports: Path) -> str:
                 + (f" ({parts})" if parts else ""),
             )
         )
-    register = _load(reports / "pipeline" / "register.json")
+    register = load_json_or_empty(reports / "pipeline" / "register.json")
     for bag, b in sorted((register.get("bags") or {}).items()):
         ate = b.get("ate") or {}
         odo, reg = ate.get("odometry") or {}, ate.get("registered") or {}
@@ -131,7 +132,7 @@ def render_figures(reports: Path) -> str:
                 ),
             )
         )
-    mapping = _load(reports / "pipeline" / "map.json")
+    mapping = load_json_or_empty(reports / "pipeline" / "map.json")
     for bag, b in sorted((mapping.get("bags") or {}).items()):
         truth = b.get("vs_truth") or {}
         if truth:
@@ -142,7 +143,7 @@ def render_figures(reports: Path) -> str:
                     f"{_num(truth.get('recall'), 2)} (registered poses)",
                 )
             )
-    label = _load(reports / "pipeline" / "label.json")
+    label = load_json_or_empty(reports / "pipeline" / "label.json")
     for bag, b in sorted((label.get("bags") or {}).items()):
         check = b.get("own_cloud_check") or {}
         samples = b.get("samples") or {}

@@ -331,11 +331,10 @@ def render_table(rows: Sequence[RunResult], split: str) -> str:
 
 def _train_summary(run_dir: Path) -> dict[str, Any]:
     """``RUN/train_summary.json`` (written by ``drift train``), or {} when absent."""
-    try:
-        data = json.loads((run_dir / "train_summary.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
+    from drift.figures import load_json_or_empty
+
+    # drift.train.SUMMARY_FILE; not imported, so tables without the grid need no torch
+    return load_json_or_empty(run_dir / "train_summary.json")
 
 
 def render_diagnostics(results: Sequence[RunResult]) -> str:

@@ -105,10 +105,20 @@ def densify(path: np.ndarray, step: float) -> np.ndarray:
     return np.concatenate([pts, path[-1:]], axis=0)
 
 
-def path_hits(path: np.ndarray, points_xy: np.ndarray, radius: float, step: float) -> bool:
-    """Whether one (P, 2) path, densified every ``step``, passes within ``radius`` of a point."""
+def first_hit(
+    path: np.ndarray, points_xy: np.ndarray, radius: float, step: float
+) -> np.ndarray | None:
+    """The first point of one (P, 2) path, densified every ``step``, that lies within
+    ``radius`` of a point of ``points_xy``; None where the path is clear."""
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     if len(pts) == 0:
-        return False
-    d, _ = cKDTree(pts).query(densify(path, step), k=1, distance_upper_bound=radius)
-    return bool(np.any(d < radius))
+        return None
+    dense = densify(path, step)
+    d, _ = cKDTree(pts).query(dense, k=1, distance_upper_bound=radius)
+    hit = np.flatnonzero(d < radius)
+    return np.asarray(dense[hit[0]]) if len(hit) else None
+
+
+def path_hits(path: np.ndarray, points_xy: np.ndarray, radius: float, step: float) -> bool:
+    """Whether one (P, 2) path, densified every ``step``, passes within ``radius`` of a point."""
+    return first_hit(path, points_xy, radius, step) is not None
