@@ -114,6 +114,24 @@ def overlaps_gap(
     return np.asarray(n > 0)
 
 
+#: moves below this (m) from the last counted pose add no arc to the driven path
+JITTER_M = 0.05
+
+
+def _moving_poses(xy: np.ndarray, min_step_m: float) -> np.ndarray:
+    """(T,) bool: the first pose, and each pose at least ``min_step_m`` from the last kept."""
+    keep = np.zeros(len(xy), dtype=bool)
+    if not len(xy):
+        return keep
+    keep[0] = True
+    last = xy[0]
+    for i in range(1, len(xy)):
+        if (xy[i, 0] - last[0]) ** 2 + (xy[i, 1] - last[1]) ** 2 >= min_step_m**2:
+            keep[i] = True
+            last = xy[i]
+    return keep
+
+
 def expert_segments(
     stamps_ns: np.ndarray,
     xyz: np.ndarray,
@@ -136,11 +154,16 @@ def expert_segments(
         each segment ends (the last pose stamp when there is no segment).
     """
     xy = xyz[:, :2]
-    step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(step)])
-    # strictly increasing arc for interpolation: a stationary robot adds no arc
-    keep = np.concatenate([[True], step > 0])
-    cum_k, xy_k, t_k = cum[keep], xy[keep], stamps_ns[keep].astype(np.float64)
+    # a standing robot's pose jitter (ICP's centimetres) is not driving: arc counts only
+    # moves of at least JITTER_M from the last counted pose, so that a stop does not
+    # pile up arc (which bunched waypoints there and stretched the chords elsewhere)
+    moved = _moving_poses(xy, JITTER_M)
+    step = np.linalg.norm(np.diff(xy[moved], axis=0), axis=1)
+    cum_moved = np.concatenate([[0.0], np.cumsum(step)])
+    # every pose's arc: that of the last counted pose at or before it
+    cum = cum_moved[np.cumsum(moved) - 1]
+    cum_k = cum_moved
+    xy_k, t_k = xy[moved], stamps_ns[moved].astype(np.float64)
     k = len(anchor_stamp_ns)
     rows = np.clip(np.searchsorted(stamps_ns, anchor_stamp_ns), 0, len(stamps_ns) - 1)
     s0 = cum[rows]

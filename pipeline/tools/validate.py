@@ -61,6 +61,12 @@ N_FRAMES = 3  # DESIGN §3: the last C_l = 3 scans
 DEFAULT_BLOCK_M = 50.0  # DESIGN §4: split.block_m
 # Relative slack on arc lengths and on the even spacing of resampled waypoints.
 SPACING_TOL = 0.05
+# A "jump": a chord longer than this many times the path's median chord. Waypoints evenly
+# spaced by arc length have chords up to the arc step and shorter ones across bends, so a
+# winding path (an A* label weaving through clutter, a driven path with a reversal)
+# legitimately has chords well below its mean; only a chord far above the typical one
+# means a waypoint out of place.
+JUMP_RATIO = 2.0
 # An absolute slack (m) for float32 rounding of waypoint coordinates.
 SPACING_ATOL_M = 1e-3
 GOAL_ATOL_M = 1e-3
@@ -299,9 +305,11 @@ class _Validator:
             self.problem(
                 f"{where}: '{name}' is longer than {MAX_ARC_M:g} m of arc in {_rows(long)}"
             )
-        # resampled evenly by arc length: no segment may exceed its share of the arc
-        share = arc / HORIZON
-        jump = valid & (seg.max(axis=1) > share * (1 + SPACING_TOL) + SPACING_ATOL_M)
+        # resampled evenly by arc length: no chord exceeds the arc step (at most the 15 m
+        # cut / 16), and none stands far above the path's typical chord
+        step_cap = MAX_ARC_M / HORIZON * (1 + SPACING_TOL) + SPACING_ATOL_M
+        typical = np.median(seg, axis=1) * JUMP_RATIO + SPACING_ATOL_M
+        jump = valid & ((seg.max(axis=1) > step_cap) | (seg.max(axis=1) > typical))
         if jump.any():
             self.problem(
                 f"{where}: '{name}' waypoints are not evenly spaced by arc length (a jump) "

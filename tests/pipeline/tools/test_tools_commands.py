@@ -112,6 +112,32 @@ def test_nan_and_shape_problems_are_listed(dataset: Path) -> None:
     )
 
 
+def test_a_winding_path_evenly_spaced_by_arc_is_valid(dataset: Path) -> None:
+    """Chords across bends are shorter than the arc step: not a jump (issue 12)."""
+    from pipeline.labelling.astar import cut_and_resample
+
+    s = np.linspace(0.0, 14.0, 4000)
+    zigzag = np.stack([s, 0.8 * np.sin(3.0 * s)], axis=1)  # a label weaving through clutter
+    wp = cut_and_resample(zigzag, 15.0, 16)
+    chords = np.linalg.norm(np.diff(np.vstack([[0.0, 0.0], wp]), axis=0), axis=1)
+    assert chords.max() / chords.mean() > 1 + 0.05  # what the old test called a jump
+
+    def winding(rows: list[dict[str, Any]]) -> None:
+        rows[3]["traj_gt"] = wp.ravel().tolist()
+        rows[3]["goal_local"] = wp[-1].tolist()
+
+    edit_rows(dataset / "test" / "part-00000.parquet", winding)
+    assert not [p for p in problems(validate(dataset)) if "evenly spaced" in p]
+
+    def moved(rows: list[dict[str, Any]]) -> None:
+        bad = wp.copy()
+        bad[8] += [0.0, 1.5]  # one waypoint 1.5 m off the path
+        rows[3]["traj_gt"] = bad.ravel().tolist()
+
+    edit_rows(dataset / "test" / "part-00000.parquet", moved)
+    assert "(a jump) in 1 row(s) (rows 3)" in "\n".join(problems(validate(dataset)))
+
+
 def test_a_wrong_length_list_is_caught(dataset: Path) -> None:
     shard = dataset / "test" / "part-00000.parquet"
     t = pq.read_table(shard)
