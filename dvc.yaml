@@ -224,6 +224,52 @@ stages:
       metrics:
         - runs/drift_scene_shuffled/eval_${item}/metrics.json:
             cache: false
+  # not in the paper: DRIFT's plans and the straight line to the goal, each bent away
+  # from the planner's own obstacle points (`drift eval --refine`, drift/refine.py)
+  eval-refined:
+    foreach: [test, challenge]
+    do:
+      cmd: >-
+        drift eval runs/drift dataset --split ${item} --refine
+        --out runs/drift_refined/eval_${item}/metrics.json --params params.yaml
+      deps:
+        - runs/drift/model.pt
+        - runs/drift/config.json
+        - runs/drift/stats.json
+        - dataset/${item}
+        - drift/evaluate.py
+        - drift/metrics.py
+        - drift/refine.py
+      params:
+        - eval
+        - metrics
+      outs:
+        - runs/drift_refined/eval_${item}/per_sample.parquet
+        - runs/drift_refined/eval_${item}/trajectories.png
+      metrics:
+        - runs/drift_refined/eval_${item}/metrics.json:
+            cache: false
+  eval-line-refined:
+    foreach: [test, challenge]
+    do:
+      cmd: >-
+        drift eval line dataset --split ${item} --refine
+        --out runs/line_refined/eval_${item}/metrics.json --params params.yaml
+      deps:
+        - dataset/${item}
+        - drift/evaluate.py
+        - drift/metrics.py
+        - drift/refine.py
+        - drift/models/reference.py
+      params:
+        - eval
+        - metrics
+      outs:
+        - runs/line_refined/eval_${item}/per_sample.parquet
+        - runs/line_refined/eval_${item}/trajectories.png
+      metrics:
+        - runs/line_refined/eval_${item}/metrics.json:
+            cache: false
   report:
     cmd: drift report runs --out ${report.out} --dataset dataset --params params.yaml
     deps:
@@ -295,6 +341,14 @@ stages:
       - runs/drift_scene_shuffled/eval_test/per_sample.parquet
       - runs/drift_scene_shuffled/eval_challenge/metrics.json
       - runs/drift_scene_shuffled/eval_challenge/per_sample.parquet
+      - runs/drift_refined/eval_test/metrics.json
+      - runs/drift_refined/eval_test/per_sample.parquet
+      - runs/drift_refined/eval_challenge/metrics.json
+      - runs/drift_refined/eval_challenge/per_sample.parquet
+      - runs/line_refined/eval_test/metrics.json
+      - runs/line_refined/eval_test/per_sample.parquet
+      - runs/line_refined/eval_challenge/metrics.json
+      - runs/line_refined/eval_challenge/per_sample.parquet
     params:
       - report
     outs:

@@ -257,6 +257,19 @@ eval:
   spread_samples: 128       # rows re-planned with seed + 1 for plan_spread_m
   train_max_samples: 256    # the train split is scored on this many rows (memorising vs not seeing)
   visibility_radius_m: 0.5  # encoder_visibility: a line's first hit within this of a node
+  # `drift eval --refine` (not in the paper): plans bent away from the planner's own
+  # obstacle points; chosen on the train split's validation part with
+  # bench/probe_guidance.py (docs/DECISIONS.md "Collision refinement")
+  refinement:
+    scale: 3.0
+    radius_m: 0.5
+    iterations: 30
+    step_m: 0.15
+    smooth: 0.03
+    reach_m: 18.0
+    cell_m: 0.1
+    offsets_m: [0.0, -1.0, 1.0, -2.0, 2.0, -4.0, 4.0]
+    select_deviation: 0.01
 
 plan:
   sampler: ddim

@@ -140,7 +140,11 @@ def train_cmd(
 
 @handle_errors
 def eval_cmd(
-    ckpt: Path = typer.Argument(..., help="Checkpoint folder written by 'drift train'."),
+    ckpt: Path = typer.Argument(
+        ...,
+        help="Checkpoint folder written by 'drift train', or 'line' for the straight line "
+        "to the goal (a reference, nothing trained).",
+    ),
     shards: Path = typer.Argument(..., help="Shards directory."),
     split: Split = typer.Option(Split.test, "--split", help="Split to score."),
     out: Path = typer.Option(
@@ -160,6 +164,12 @@ def eval_cmd(
         help="Plan every sample with another anchor's cloud (scored against its own): "
         "how much of the score comes from reading the scene.",
     ),
+    refine: bool = typer.Option(
+        False,
+        "--refine",
+        help="Bend every plan away from the planner's own obstacle points "
+        "(eval.refinement; not in the paper, scored as its own row).",
+    ),
     params: Path = PARAMS_OPT,
 ) -> None:
     """Score a checkpoint on a split; prints the metrics as JSON on stdout."""
@@ -168,6 +178,8 @@ def eval_cmd(
     cfg = _sampler_config("eval", params, sampler, steps, seed, device)
     if shuffle_scenes:
         cfg.shuffle_scenes = True
+    if refine:
+        cfg.refine = True
     result = evaluate(ckpt, shards, split.value, out, cfg, _metrics_cfg(params))
     typer.echo(json.dumps(result, sort_keys=True))
 

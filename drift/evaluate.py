@@ -24,7 +24,7 @@ planner uses the scene at all:
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,7 +36,9 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from drift import metrics as M
 from drift.data import DataConfig, ShardDataset, batch_to, collate_with_ids
 from drift.diffusion import Diffusion
+from drift.models.reference import LINE, Refined, StraightLine
 from drift.models.registry import planner_from_checkpoint
+from drift.refine import RefineConfig
 from drift.train import resolve_device
 
 if TYPE_CHECKING:
@@ -66,6 +68,9 @@ class EvalConfig:
         visibility_radius_m: a line's first hit is "seen" when an encoder node lies this
             close (xy).
         shuffle_scenes: swap every sample's cloud for another anchor's (seeded).
+        refine: bend every plan away from the planner's own obstacle points
+            (:mod:`drift.refine`; the row's ``variant`` becomes ``refined``).
+        refinement: the refinement's settings.
     """
 
     sampler: str = "ddim"
@@ -80,6 +85,8 @@ class EvalConfig:
     train_max_samples: int | None = 512
     visibility_radius_m: float = 0.5
     shuffle_scenes: bool = False
+    refine: bool = False
+    refinement: RefineConfig = field(default_factory=RefineConfig)
 
 
 def data_config_for(meta: dict[str, Any], mcfg: M.MetricsConfig) -> DataConfig:
@@ -311,7 +318,13 @@ def evaluate(
     device = resolve_device(cfg.device)
     if cfg.threads > 0 and device.type == "cpu":
         torch.set_num_threads(cfg.threads)
-    planner, meta = planner_from_checkpoint(ckpt, device)
+    planner: Planner
+    if str(ckpt) == LINE and not Path(ckpt).is_dir():
+        planner, meta = StraightLine().to(device), {"model": LINE, "ablate": None}
+    else:
+        planner, meta = planner_from_checkpoint(ckpt, device)
+    if cfg.refine:
+        planner = Refined(planner, cfg.refinement)
     full = ShardDataset(shards, split, data_config_for(meta, mcfg))
     ds: Dataset[dict[str, Any]] = SceneShuffled(full, cfg.seed) if cfg.shuffle_scenes else full
     cap = cfg.train_max_samples if split == "train" else None
@@ -331,8 +344,12 @@ def evaluate(
     summary["plan_spread_m"] = plan_spread(planner, ds, res["pred"], cfg, device)
     summary["spread_samples"] = min(cfg.spread_samples, len(res["pred"]))
     summary["scene_shuffled"] = bool(cfg.shuffle_scenes)
-    if cfg.shuffle_scenes:
-        summary["variant"] = "scene_shuffled"
+    summary["refined"] = bool(cfg.refine)
+    parts = [v for v, on in (("refined", cfg.refine), ("scene_shuffled", cfg.shuffle_scenes)) if on]
+    if parts:
+        summary["variant"] = "_".join(parts)
+    if cfg.refine:
+        summary["refinement"] = dataclasses.asdict(cfg.refinement)
     first, _ = collate_with_ids([full[0]])
     lat = measure_latency(
         planner, batch_to(first, device), cfg.sampler, cfg.steps, cfg.latency_runs, cfg.seed
@@ -372,7 +389,11 @@ def evaluate(
         }
     )
     write_table(out.parent / PER_SAMPLE_FILE, table)
-    variant = " (scenes shuffled)" if cfg.shuffle_scenes else ""
+    variant = "".join(
+        text
+        for text, on in ((" refined", cfg.refine), (" (scenes shuffled)", cfg.shuffle_scenes))
+        if on
+    )
     title = (
         f"{meta.get('model')}{'-' + str(meta['ablate']) if meta.get('ablate') else ''}{variant}"
         f" on {split}: "

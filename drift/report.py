@@ -85,6 +85,11 @@ METHODS: tuple[Method, ...] = (
     # the DRIFT checkpoint with every sample's cloud swapped for another anchor's: how
     # much of DRIFT's score comes from reading the scene (`drift eval --shuffle-scenes`)
     Method("drift", None, "DRIFT, scenes shuffled", "scene_shuffled"),
+    # not in the paper: plans bent away from the planner's own obstacle points
+    # (`drift eval --refine`), and the straight line to the goal refined the same way,
+    # the reference a learned planner must beat (`drift eval line --refine`)
+    Method("drift", None, "DRIFT + collision refinement", "refined"),
+    Method("line", None, "Straight line + collision refinement", "refined"),
 )
 
 
