@@ -1,0 +1,51 @@
+"""Temps left by a killed writer are swept by the next write into the folder (issue 11)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from typing import TYPE_CHECKING
+
+from pipeline.atomic import atomic_dir, sweep_stale, write_text
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_a_killed_writers_temps_go_and_a_live_writers_stay(tmp_path: Path) -> None:
+    dead = _dead_pid()
+    stale_dir = tmp_path / f".world_000.{dead}.k0_ubwi3.tmp"
+    stale_dir.mkdir()
+    (stale_dir / "scans.parquet").write_bytes(b"x" * 1000)
+    stale_file = tmp_path / f".manifest.json.{dead}.abcd_123.tmp"
+    stale_file.write_text("partial")
+    stale_old = tmp_path / f".world_001.{dead}.old"
+    stale_old.mkdir()
+    live = tmp_path / f".other.json.{os.getppid()}.abcd_123.tmp"  # the test runner's parent
+    live.write_text("being written")
+    keep = tmp_path / ".hidden_but_ours"
+    keep.write_text("not a temp")
+
+    write_text(tmp_path / "a.json", "{}")
+
+    names = {p.name for p in tmp_path.iterdir()}
+    assert names == {"a.json", live.name, keep.name}
+    assert sweep_stale(tmp_path) == []
+
+
+def test_atomic_dir_sweeps_too_and_leaves_no_temp(tmp_path: Path) -> None:
+    dead = _dead_pid()
+    (tmp_path / f".bag.{dead}.zz_zz_zz.tmp").mkdir()
+    with atomic_dir(tmp_path / "bag") as tmp:
+        (tmp / "f").write_text("1")
+    with atomic_dir(tmp_path / "bag") as tmp:  # replace an existing folder
+        (tmp / "f").write_text("2")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]
+    assert (tmp_path / "bag" / "f").read_text() == "2"
