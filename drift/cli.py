@@ -80,6 +80,8 @@ def _sampler_config(
     cfg = from_section(
         EvalConfig,
         _section(name, params),
+        # plan.extract is ExtractSampleConfig's (plan_cmd)
+        other_keys=("extract",) if name == "plan" else (),
         sampler=sampler.value if sampler else None,
         steps=steps,
         seed=seed,
@@ -87,6 +89,10 @@ def _sampler_config(
     )
     if sampler == Sampler.ddpm and steps is None:
         cfg.steps = None
+    from drift.params import check_sampler
+
+    sec = _section(name, params)
+    check_sampler(cfg, str(getattr(sec, "where", name)))
     return cfg
 
 
@@ -118,11 +124,24 @@ def train_cmd(
     params: Path = PARAMS_OPT,
 ) -> None:
     """Train a planner on SHARDS; writes a checkpoint folder and dvclive logs to OUT."""
+    from drift.params import check_out_folder, check_preset, check_train_section
     from drift.train import train, train_config
+    from pipeline.errors import InputNotFoundError, UsageError
 
+    if ablate is not None and model != Model.drift:
+        raise UsageError(
+            f"--ablate {ablate.value}: only DRIFT has ablations; drop --ablate or use --model drift"
+        )
+    check_out_folder(out, "run")
+    if resume and not (out / "last.pt").is_file():
+        raise InputNotFoundError(
+            f"{out / 'last.pt'}: nothing to resume from; run without --resume first"
+        )
+    section = _section("train", params)
+    check_train_section(section)
     cfg = train_config(
-        _section("train", params),
-        preset,
+        section,
+        check_preset(section, preset),
         max_steps=max_steps,
         device=device.value if device else None,
     )
@@ -174,7 +193,9 @@ def eval_cmd(
 ) -> None:
     """Score a checkpoint on a split; prints the metrics as JSON on stdout."""
     from drift.evaluate import evaluate
+    from drift.params import check_out_file
 
+    check_out_file(out, "metrics.json")
     cfg = _sampler_config("eval", params, sampler, steps, seed, device)
     if shuffle_scenes:
         cfg.shuffle_scenes = True
@@ -211,9 +232,13 @@ def plan_cmd(
 ) -> None:
     """Plan dataset samples or extract-folder anchors; writes cloud + plan + GT into an .mcap."""
     from drift.extract_samples import ExtractSampleConfig
+    from drift.params import check_out_file
     from drift.plan import plan
     from pipeline.config import from_section
 
+    check_out_file(out, ".mcap")
+    if png is not None:
+        check_out_file(png, "PNG")
     cfg = _sampler_config("plan", params, sampler, steps, seed, device)
     ids = [s.strip() for s in samples.split(",") if s.strip()]
     ecfg = from_section(

@@ -51,3 +51,13 @@ class IncompatibleError(PipelineError):
 
 class ValidationError(PipelineError):
     code = ExitCode.INVALID
+
+
+class UsageError(PipelineError):
+    """Flags or arguments that cannot work together, or a path of the wrong kind."""
+
+    code = ExitCode.USAGE
+
+
+class ParamsError(UsageError):
+    """params.yaml names a key no stage reads, or gives a value of the wrong type."""

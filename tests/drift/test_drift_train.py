@@ -324,7 +324,8 @@ def test_cli_errors(tmp_path: Path, tiny_dataset: Path, params: Path) -> None:
             str(params),
         ],
     )
-    assert res.exit_code == 7 and "nothing to resume" in res.stderr
+    # nothing there is a missing input (3), not an incompatible checkpoint (7)
+    assert res.exit_code == 3 and "nothing to resume" in res.stderr
     res = runner.invoke(
         app,
         [

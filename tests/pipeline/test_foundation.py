@@ -59,10 +59,20 @@ class _Cfg:
     inner: _Inner = field(default_factory=_Inner)
 
 
-def test_from_section_ignores_unknown_and_none_overrides() -> None:
-    cfg = from_section(_Cfg, {"a": 2.0, "zzz": 1, "inner": {"k": 5}}, b=None)
+def test_from_section_builds_nested_and_skips_none_overrides() -> None:
+    cfg = from_section(_Cfg, {"a": 2.0, "inner": {"k": 5}}, b=None)
     assert cfg == _Cfg(a=2.0, b="x", inner=_Inner(k=5))
     assert from_section(_Cfg, {"a": 2.0}, a=4.0).a == 4.0
+
+
+def test_from_section_refuses_unknown_keys_unless_another_reader_takes_them() -> None:
+    from pipeline.errors import ParamsError
+
+    with pytest.raises(ParamsError, match=r"_Cfg\.zzz: unknown key; known: a, b, inner"):
+        from_section(_Cfg, {"a": 2.0, "zzz": 1})
+    assert from_section(_Cfg, {"a": 2.0, "zzz": 1}, other_keys=("zzz",)).a == 2.0
+    with pytest.raises(ParamsError, match=r"_Cfg\.inner\.kk: unknown key; did you mean k\?"):
+        from_section(_Cfg, {"inner": {"kk": 1}})
 
 
 def test_load_params_errors(tmp_path) -> None:
