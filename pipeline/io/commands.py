@@ -56,6 +56,18 @@ def extract_cmd(
     msg_dir: Path | None = typer.Option(
         None, "--msg-dir", help="Folder of .msg files for ROS2 bags without type definitions."
     ),
+    lidar_model: str | None = typer.Option(
+        None,
+        "--lidar-model",
+        help="Velodyne model of a packet bag (VLP16, VLP32C, HDL32E, VLS128, ...); "
+        "default: read from the packets.",
+    ),
+    calibration: Path | None = typer.Option(
+        None,
+        "--calibration",
+        help="Velodyne calibration YAML of a packet bag; default: velodyne-decoder's "
+        "bundled one for the model.",
+    ),
     force: bool = typer.Option(False, "--force", help="Redo even if the output is up to date."),
     params: Path = typer.Option(DEFAULT_PARAMS, "--params", help="params.yaml to read."),
 ) -> None:
@@ -63,7 +75,8 @@ def extract_cmd(
 
     Prints one output folder per bag on stdout. Exit codes: 3 missing path, 4 not a
     bag / zero-byte / truncated / unknown serialization, 5 missing type definitions
-    (use --msg-dir), 6 empty bag or no PointCloud2 topic.
+    (use --msg-dir), 6 empty bag, or no PointCloud2 and no Velodyne packet topic.
+    Velodyne VelodyneScan packets are decoded with velodyne-decoder.
     """
     all_params = load_params(params if params != DEFAULT_PARAMS or params.exists() else None)
     section = all_params.get("extract")
@@ -81,7 +94,15 @@ def extract_cmd(
             def step(done: int, total: int, bar: Progress = bar, task: TaskID = task) -> None:
                 bar.update(task, completed=done, total=total)
 
-            result = extract_bag(bag, out, cfg, force=force, on_progress=step)
+            result = extract_bag(
+                bag,
+                out,
+                cfg,
+                force=force,
+                on_progress=step,
+                lidar_model=lidar_model,
+                calibration=calibration,
+            )
         if result.skipped:
             info(f"{bag}: up to date ({result.out_dir}); --force redoes it")
         else:

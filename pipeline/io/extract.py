@@ -31,7 +31,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import __version__
-from pipeline.atomic import PARQUET_COMPRESSION, atomic_dir, params_hash, write_json, write_table
+from pipeline.atomic import (
+    PARQUET_COMPRESSION,
+    atomic_dir,
+    params_hash,
+    sha256_file,
+    write_json,
+    write_table,
+)
 from pipeline.errors import BagFormatError, InputNotFoundError, MissingDataError, MissingTypesError
 from pipeline.io import extracted
 from pipeline.io.motion import ODOM_COLUMNS, TfCollector, frame, odometry_row
@@ -51,6 +58,7 @@ from schemas import schema_metadata, spec
 if TYPE_CHECKING:
     from collections.abc import Callable
 
+    from pipeline.io.packets import VelodyneDecoder
     from pipeline.io.pointcloud2 import Cloud
     from pipeline.io.readers.base import BagReader, RawMessage
 
@@ -273,6 +281,8 @@ def extract_bag(
     *,
     force: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
+    lidar_model: str | None = None,
+    calibration: Path | None = None,
 ) -> ExtractResult:
     """Extract one log into ``out_root/<bag_id>/``.
 
@@ -282,6 +292,8 @@ def extract_bag(
         cfg: Extraction parameters.
         force: Redo even when the existing manifest matches.
         on_progress: Called as ``(messages_done, messages_total)`` while streaming.
+        lidar_model: Velodyne model of a packet bag (None: from the packets).
+        calibration: Velodyne calibration YAML of a packet bag (None: the bundled one).
 
     Raises:
         PipelineError: See the module docstring for the exit code of each case.
@@ -297,6 +309,10 @@ def extract_bag(
         bag_id = f"{sha[:BAG_ID_HASH_CHARS]}-{bag_stem(bag)}"
         out_dir = Path(out_root) / bag_id
         phash = config_hash(cfg)
+        if lidar_model is not None or calibration is not None:  # packet decoding settings
+            cal_file = Path(calibration) if calibration is not None else None
+            cal = sha256_file(cal_file) if cal_file is not None and cal_file.is_file() else None
+            phash = params_hash({"config": phash, "lidar_model": lidar_model, "calibration": cal})
         old = out_dir / extracted.MANIFEST
         if not force and old.is_file():
             try:
@@ -325,8 +341,13 @@ def extract_bag(
         ]
         wanted += [n for n in tf_topics if n not in wanted]
         _check_encodings(reader, wanted)
+        decoder = None
+        if lidar.kind == "velodyne":
+            from pipeline.io.packets import VelodyneDecoder
+
+            decoder = VelodyneDecoder(lidar_model, calibration)
         with atomic_dir(out_dir) as tmp:
-            manifest = _stream(reader, tmp, cfg, lidar, motion, wanted, on_progress)
+            manifest = _stream(reader, tmp, cfg, lidar, motion, wanted, on_progress, decoder)
             manifest.update(
                 {
                     "bag_id": bag_id,
@@ -361,6 +382,7 @@ def _stream(
     motion: Choice,
     wanted: list[str],
     on_progress: Callable[[int, int], None] | None,
+    decoder: VelodyneDecoder | None = None,
 ) -> dict[str, Any]:
     total = sum(reader.topics[n].msgcount for n in wanted)
     writer = _ScanWriter(tmp / extracted.SCANS, cfg.row_group_scans, cfg.zstd_level)
@@ -378,8 +400,11 @@ def _stream(
             try:
                 obj = reader.deserialize(msg)
                 if msg.topic == lidar.topic:
-                    cloud = decode_msg(obj, where=f"{reader.path} {msg.topic}")
-                    stamp = int(obj.header.stamp.sec) * NS_PER_S + int(obj.header.stamp.nanosec)
+                    if decoder is not None:
+                        stamp, cloud = decoder.decode(obj)
+                    else:
+                        cloud = decode_msg(obj, where=f"{reader.path} {msg.topic}")
+                        stamp = int(obj.header.stamp.sec) * NS_PER_S + int(obj.header.stamp.nanosec)
                     writer.add(stamp, msg.log_time_ns, frame(obj.header.frame_id), cloud)
                     counters.points_kept += cloud.n_points
                     counters.dropped_nonfinite += cloud.n_nonfinite
@@ -446,8 +471,11 @@ def _stream(
         )
     static = tf.static_transforms()
     write_json(tmp / extracted.TF_STATIC, static)
+    lidar_record = _choice_dict(lidar)
+    if decoder is not None:
+        lidar_record["decoded"] = decoder.record()
     return {
-        "lidar": _choice_dict(lidar),
+        "lidar": lidar_record,
         "motion": {**_choice_dict(motion), "source": odom_source},
         "message_counts_read": counters.read,
         "extracted": {"scans": writer.count, "odom": odom_count, "tf_static": len(static)},

@@ -34,7 +34,7 @@ class Choice:
     """A chosen topic, why it was chosen, and the other candidates."""
 
     topic: str | None
-    kind: str  # "pointcloud2", "odometry", "tf" or "none"
+    kind: str  # "pointcloud2", "velodyne" (packets), "odometry", "tf" or "none"
     reason: str
     alternatives: list[str] = field(default_factory=list)
 
@@ -72,10 +72,17 @@ def choose_lidar(
     Raises:
         MissingDataError: No PointCloud2 topic, or ``override`` is absent / not a PointCloud2.
     """
+    from pipeline.io.packets import VELODYNE_SCAN, packet_refusal
+
     clouds = [t for t in topics.values() if t.msgtype == POINTCLOUD2]
     flags = " or ".join(f"--lidar-topic {t.name}" for t in clouds)
     if override is not None:
         t = topics.get(override)
+        if t is not None and t.msgtype == VELODYNE_SCAN:
+            return Choice(override, "velodyne", "set by --lidar-topic / params (packets)")
+        refusal = packet_refusal(t.msgtype, override, where) if t is not None else None
+        if refusal is not None:
+            raise refusal
         if t is None or t.msgtype != POINTCLOUD2:
             what = "is not in the log" if t is None else f"is {t.msgtype}, not PointCloud2"
             hint = f"pass {flags}" if clouds else _listing(topics)
@@ -83,6 +90,25 @@ def choose_lidar(
         others = [c.name for c in clouds if c.name != override]
         return Choice(override, "pointcloud2", "set by --lidar-topic / params", others)
     if not clouds:
+        scans = sorted(
+            (t for t in topics.values() if t.msgtype == VELODYNE_SCAN),
+            key=lambda t: (-t.msgcount, t.name),
+        )
+        if scans:
+            return Choice(
+                scans[0].name,
+                "velodyne",
+                "no PointCloud2 topic; Velodyne packets, decoded with velodyne-decoder",
+                [f"--lidar-topic {t.name}" for t in scans[1:]],
+            )
+        lidar_first = sorted(
+            topics.values(),
+            key=lambda t: (not any(h in t.name.lower() for h in LIDAR_HINTS), t.name),
+        )
+        for t in lidar_first:
+            refusal = packet_refusal(t.msgtype, t.name, where)
+            if refusal is not None:
+                raise refusal
         raise MissingDataError(
             f"{where}: no sensor_msgs/PointCloud2 topic, so there is no LiDAR to extract; "
             f"{_listing(topics)}. Record the LiDAR as PointCloud2 (e.g. run the driver's "

@@ -106,6 +106,11 @@ class TypeRegistry:
                             f"{self.msg_dir}: the --msg-dir definitions do not load "
                             f"({_short(err)}); fix the .msg files"
                         ) from err
+                from pipeline.io.packets import VELODYNE_MSGS
+
+                for name, text in VELODYNE_MSGS.items():  # driver types bags often lack
+                    if name not in store.fielddefs:
+                        store.register(dict(get_types_from_msg(text, name)))
             else:
                 store = get_typestore(Stores.EMPTY)
             self._stores[key] = store

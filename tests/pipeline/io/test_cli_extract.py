@@ -104,9 +104,13 @@ def test_no_motion_is_a_warning_not_an_error(runner: CliRunner, tmp_path: Path) 
             r"the log is empty",
         ),
         (
-            [str(REAL / "nebula-vlp16"), "--lidar-topic", "/velodyne_packets"],
+            [
+                str(REAL / "ouster-sdk-bag" / "512x10_raw.bag"),
+                "--lidar-topic",
+                "/os_node0/metadata",
+            ],
             ExitCode.MISSING_DATA,
-            r"--lidar-topic /velodyne_packets is velodyne_msgs/msg/VelodyneScan, not PointCloud2",
+            r"--lidar-topic /os_node0/metadata is std_msgs/msg/String, not PointCloud2",
         ),
         (
             [

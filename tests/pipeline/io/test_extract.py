@@ -166,11 +166,6 @@ def test_sick_2d_cloud_and_slash_frames(tmp_path: Path) -> None:
             r"/husky_velocity_controller/odom \(nav_msgs/msg/Odometry, 3952\)",
         ),
         (
-            "nebula-vlp16",
-            r"no sensor_msgs/PointCloud2 topic.*"
-            r"/velodyne_packets \(velodyne_msgs/msg/VelodyneScan, 4\)",
-        ),
-        (
             "rosbagjs-fixtures/example-bz2.bag",
             r"no sensor_msgs/PointCloud2 topic.*/turtle1/cmd_vel",
         ),
@@ -193,16 +188,15 @@ def test_real_logs_without_lidar_fail_clearly(rel: str, match: str, tmp_path: Pa
     assert list(tmp_path.iterdir()) == []
 
 
-def test_nebula_with_msg_dir_still_has_no_pointcloud2(tmp_path: Path) -> None:
+def test_nebula_packets_decode_with_the_users_msg_dir_too(tmp_path: Path) -> None:
     pkg = tmp_path / "msgs" / "velodyne_msgs" / "msg"
     pkg.mkdir(parents=True)
     (pkg / "VelodynePacket.msg").write_text("builtin_interfaces/Time stamp\nuint8[1206] data\n")
     (pkg / "VelodyneScan.msg").write_text("std_msgs/Header header\nVelodynePacket[] packets\n")
     cfg = ExtractConfig(msg_dir=str(tmp_path / "msgs"))
-    with pytest.raises(
-        MissingDataError, match=r"no sensor_msgs/PointCloud2 topic.*/velodyne_packets"
-    ):
-        extract_bag(REAL / "nebula-vlp16", tmp_path / "out", cfg)
+    result = extract_bag(REAL / "nebula-vlp16", tmp_path / "out", cfg)
+    assert result.manifest["extracted"]["scans"] == 4
+    assert result.manifest["lidar"]["kind"] == "velodyne"
 
 
 @pytest.mark.parametrize(

@@ -156,12 +156,10 @@ def test_wrong_serialization_format_is_rejected() -> None:
         open_bag(REAL / "rosbag2-tests" / "wrong_rmw_test_mcap")
 
 
-def test_nebula_needs_msg_dir_for_velodyne_types(tmp_path: Path) -> None:
+def test_nebula_velodyne_types_are_built_in_and_a_msg_dir_still_loads(tmp_path: Path) -> None:
     bag = REAL / "nebula-vlp16"
-    with open_bag(bag) as r:
-        msg = next(iter(r.messages()))
-        with pytest.raises(MissingTypesError, match=r"velodyne_msgs/msg/VelodyneScan.*--msg-dir"):
-            r.deserialize(msg)
+    with open_bag(bag) as r:  # the bag lacks the definitions; drift-data ships velodyne_msgs
+        assert len(r.deserialize(next(iter(r.messages()))).packets) > 0
     pkg = tmp_path / "velodyne_msgs" / "msg"
     pkg.mkdir(parents=True)
     for name, text in VELODYNE_MSGS.items():
