@@ -53,9 +53,11 @@ def test_the_nebula_vlp16_scan_matches_its_reference_pcd(nebula: Path) -> None:
     assert abs(len(xyz) - len(ref)) <= 0.01 * len(ref), (len(xyz), len(ref))
     near = cKDTree(ref).query(xyz)[0]
     within = float((near < 0.02).mean())
-    # issue 13 asks >= 99 % within 2 cm; velodyne-decoder gives 97.4 %: the rest lie
-    # 2-4 cm off (0.45 % of range, 4-8 m away) on the upper rings, a firing-time azimuth
-    # interpolation that differs from Nebula's (see the closing note of issue 13)
+    # issue 13 asks >= 99 % within 2 cm; velodyne-decoder gives 97.4 %. The rest lie
+    # 2-4 cm off, 4-8 m away, on the outer rings: the decoded elevations differ from the
+    # reference's by up to 0.09 deg on the top ring and 0.07 deg on the lowest seen (no
+    # azimuth difference), as the VLP-16's per-laser vertical offsets (up to 11.2 mm)
+    # would, which velodyne-decoder applies and the reference apparently does not
     assert within >= 0.97, within
     assert float(np.median(near)) < 0.01
     ring = np.asarray(last["ring"])
