@@ -249,6 +249,29 @@ stages:
       metrics:
         - runs/drift_refined/eval_${item}/metrics.json:
             cache: false
+  eval-refined-shuffled:
+    foreach: [test, challenge]
+    do:
+      cmd: >-
+        drift eval runs/drift dataset --split ${item} --refine --shuffle-scenes
+        --out runs/drift_refined_scene_shuffled/eval_${item}/metrics.json --params params.yaml
+      deps:
+        - runs/drift/model.pt
+        - runs/drift/config.json
+        - runs/drift/stats.json
+        - dataset/${item}
+        - drift/evaluate.py
+        - drift/metrics.py
+        - drift/refine.py
+      params:
+        - eval
+        - metrics
+      outs:
+        - runs/drift_refined_scene_shuffled/eval_${item}/per_sample.parquet
+        - runs/drift_refined_scene_shuffled/eval_${item}/trajectories.png
+      metrics:
+        - runs/drift_refined_scene_shuffled/eval_${item}/metrics.json:
+            cache: false
   eval-line-refined:
     foreach: [test, challenge]
     do:
@@ -349,6 +372,10 @@ stages:
       - runs/line_refined/eval_test/per_sample.parquet
       - runs/line_refined/eval_challenge/metrics.json
       - runs/line_refined/eval_challenge/per_sample.parquet
+      - runs/drift_refined_scene_shuffled/eval_test/metrics.json
+      - runs/drift_refined_scene_shuffled/eval_test/per_sample.parquet
+      - runs/drift_refined_scene_shuffled/eval_challenge/metrics.json
+      - runs/drift_refined_scene_shuffled/eval_challenge/per_sample.parquet
     params:
       - report
     outs:

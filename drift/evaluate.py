@@ -198,7 +198,8 @@ def predict(
         "ids": out["ids"],
         "obst": out["obst"],
         "points": out["points"],
-        "nodes": out["nodes"] if nodes else None,
+        # a planner without an encoder (the straight line) has no nodes: no visibility
+        "nodes": out["nodes"] if nodes and any(n is not None for n in out["nodes"]) else None,
     }
 
 

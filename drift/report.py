@@ -90,6 +90,9 @@ METHODS: tuple[Method, ...] = (
     # the reference a learned planner must beat (`drift eval line --refine`)
     Method("drift", None, "DRIFT + collision refinement", "refined"),
     Method("line", None, "Straight line + collision refinement", "refined"),
+    # the refined DRIFT planned with another anchor's cloud: the refinement reads the
+    # scene it is given, so its avoidance should vanish here
+    Method("drift", None, "DRIFT + refinement, scenes shuffled", "refined_scene_shuffled"),
 )
 
 

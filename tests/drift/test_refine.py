@@ -97,6 +97,7 @@ def test_eval_scores_the_straight_line_and_its_refinement(
     # the straight line's PCR is its own line-hit rate, and it hits every line-hit sample
     assert line["PCR"] == line["line_PCR"] and line["PCR_line_hits"] == 100.0
     assert line["FDE"] < 1e-5 and line["plan_spread_m"] == 0.0
+    assert line["encoder_visibility"] is None  # no encoder, so no nodes to see with
     cfg.refine = True
     out = runs / "line_refined" / "eval_test" / "metrics.json"
     ref = evaluate("line", tiny_dataset, "test", out, cfg, mcfg)  # type: ignore[arg-type]
