@@ -23,6 +23,27 @@ app = typer.Typer(
 )
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from pipeline import __version__
+
+        typer.echo(__version__)
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False,
+        "--version",
+        help="Print the version and exit.",
+        is_eager=True,
+        callback=_print_version,
+    ),
+) -> None:
+    """Train and evaluate DRIFT, its baselines and ablations on a shards directory."""
+
+
 class Model(StrEnum):
     drift = "drift"
     bc = "bc"
@@ -193,10 +214,11 @@ def eval_cmd(
 ) -> None:
     """Score a checkpoint on a split; prints the metrics as JSON on stdout."""
     from drift.evaluate import evaluate
-    from drift.params import check_out_file
+    from drift.params import check_out_file, check_split_has_rows
 
     check_out_file(out, "metrics.json")
     cfg = _sampler_config("eval", params, sampler, steps, seed, device)
+    check_split_has_rows(shards, split.value)
     if shuffle_scenes:
         cfg.shuffle_scenes = True
     if refine:

@@ -69,3 +69,22 @@ def check_out_file(out: Any, what: str) -> None:
 
     if Path(out).is_dir():
         raise UsageError(f"{out}: is a folder; --out names the {what} file")
+
+
+def check_split_has_rows(shards: Any, split: str) -> None:
+    """A split to score holds at least one sample (DataError, exit 6, otherwise)."""
+    from pathlib import Path
+
+    import pyarrow.parquet as pq
+
+    from drift.data import split_files
+    from drift.errors import DataError
+
+    files = split_files(Path(shards), split)
+    if sum(pq.read_metadata(f).num_rows for f in files) == 0:
+        hint = (
+            "loosen the criteria of 'drift-data filter-challenge' (see its report)"
+            if split == "challenge"
+            else "rebuild the dataset with a longer drive or a smaller split.block_m"
+        )
+        raise DataError(f"{Path(shards) / split}: the {split} split holds no samples; {hint}")

@@ -229,3 +229,14 @@ def test_user_mistakes_get_one_line_and_their_code(
     assert result.exit_code == code, result.output
     assert len(lines) == 1 and message.format(**names) in lines[0], lines
     assert "internal error" not in result.stderr
+
+
+@pytest.mark.parametrize("which", ["pipeline", "drift"])
+def test_version_prints_and_exits_0(which: str) -> None:
+    import importlib
+
+    from pipeline import __version__
+
+    app = importlib.import_module(f"{which}.cli").app
+    result = CliRunner().invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.stdout.strip() == __version__
