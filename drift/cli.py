@@ -250,6 +250,12 @@ def plan_cmd(
     steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
     seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
     device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
+    refine: bool = typer.Option(
+        False,
+        "--refine",
+        help="Bend each plan away from the sample's own obstacle points (eval.refinement's "
+        "settings; not in the paper).",
+    ),
     params: Path = PARAMS_OPT,
 ) -> None:
     """Plan dataset samples or extract-folder anchors; writes cloud + plan + GT into an .mcap."""
@@ -262,6 +268,9 @@ def plan_cmd(
     if png is not None:
         check_out_file(png, "PNG")
     cfg = _sampler_config("plan", params, sampler, steps, seed, device)
+    if refine:
+        cfg.refine = True
+        cfg.refinement = _sampler_config("eval", params, None, None, None, None).refinement
     ids = [s.strip() for s in samples.split(",") if s.strip()]
     ecfg = from_section(
         ExtractSampleConfig, _section("plan", params).get("extract"), max_anchors=max_anchors

@@ -172,6 +172,10 @@ def plan(
     if cfg.threads > 0 and device.type == "cpu":
         torch.set_num_threads(cfg.threads)
     planner, meta = planner_from_checkpoint(ckpt, device)
+    if cfg.refine:  # bend the plans away from each sample's own obstacle points
+        from drift.models.reference import Refined
+
+        planner = Refined(planner, cfg.refinement)
     dcfg = data_config_for(meta, mcfg)
     if extracts:
         rows = [r for e in extracts for r in samples_from_extract(e, extract_cfg, dcfg)]

@@ -278,6 +278,11 @@ def test_cli_train_eval_plan(tmp_path: Path, tiny_dataset: Path, params: Path) -
     assert topics.count(("/drift/cloud", "sensor_msgs/msg/PointCloud2")) == 2
     assert topics.count(("/drift/plan", "nav_msgs/msg/Path")) == 2
     assert topics.count(("/drift/gt", "nav_msgs/msg/Path")) == 2
+    refined = tmp_path / "refined.mcap"
+    args = ["plan", str(run), "--dataset", str(tiny_dataset), "--samples", "test-00001"]
+    res = runner.invoke(app, [*args, "--out", str(refined), "--refine", "--params", str(params)])
+    assert res.exit_code == 0, res.output
+    assert refined.stat().st_size > 0
 
 
 def test_plan_messages_decode(tmp_path: Path) -> None:
