@@ -10,7 +10,7 @@ from typing import Any
 import typer
 
 from drift.report import register as register_report
-from pipeline.cliutil import handle_errors
+from pipeline.cliutil import handle_errors, version_option
 from pipeline.config import DEFAULT_PARAMS
 from pipeline.config import section as params_section
 
@@ -23,23 +23,9 @@ app = typer.Typer(
 )
 
 
-def _print_version(value: bool) -> None:
-    if value:
-        from pipeline import __version__
-
-        typer.echo(__version__)
-        raise typer.Exit(0)
-
-
 @app.callback()
 def _root(
-    version: bool = typer.Option(
-        False,
-        "--version",
-        help="Print the version and exit.",
-        is_eager=True,
-        callback=_print_version,
-    ),
+    version: bool = version_option(),
 ) -> None:
     """Train and evaluate DRIFT, its baselines and ablations on a shards directory."""
 

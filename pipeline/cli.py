@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from pipeline import __version__
+from pipeline.cliutil import version_option
 from pipeline.geometry import commands as geometry_commands
 from pipeline.grids import commands as grid_commands
 from pipeline.io import commands as io_commands
@@ -35,22 +35,10 @@ for module in (
     module.register(app)
 
 
-def _print_version(value: bool) -> None:
-    if value:
-        typer.echo(__version__)
-        raise typer.Exit(0)
-
-
 @app.callback(invoke_without_command=True)
 def _root(
     ctx: typer.Context,
-    version: bool = typer.Option(
-        False,
-        "--version",
-        help="Print the version and exit.",
-        is_eager=True,
-        callback=_print_version,
-    ),
+    version: bool = version_option(),
 ) -> None:
     if ctx.invoked_subcommand is None:  # no command: the help, with the usage code
         typer.echo(ctx.get_help())

@@ -89,3 +89,22 @@ def handle_errors(func: F) -> F:
 
 
 __all__ = ["ExitCode", "err_console", "fail", "handle_errors", "info", "progress", "warn"]
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from pipeline import __version__
+
+        typer.echo(__version__)
+        raise typer.Exit(0)
+
+
+def version_option() -> Any:
+    """The ``--version`` option of both CLIs: prints the package version, exits 0."""
+    return typer.Option(
+        False,
+        "--version",
+        help="Print the version and exit.",
+        is_eager=True,
+        callback=_print_version,
+    )
