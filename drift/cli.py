@@ -84,9 +84,10 @@ def _sampler_config(
     from drift.evaluate import EvalConfig
     from pipeline.config import from_section
 
+    sec = _section(name, params)
     cfg = from_section(
         EvalConfig,
-        _section(name, params),
+        sec,
         # plan.extract is ExtractSampleConfig's (plan_cmd)
         other_keys=("extract",) if name == "plan" else (),
         sampler=sampler.value if sampler else None,
@@ -98,7 +99,6 @@ def _sampler_config(
         cfg.steps = None
     from drift.params import check_sampler
 
-    sec = _section(name, params)
     check_sampler(cfg, str(getattr(sec, "where", name)))
     return cfg
 
@@ -256,7 +256,9 @@ def plan_cmd(
     cfg = _sampler_config("plan", params, sampler, steps, seed, device)
     if refine:
         cfg.refine = True
-        cfg.refinement = _sampler_config("eval", params, None, None, None, None).refinement
+        from drift.refine import RefineConfig
+
+        cfg.refinement = from_section(RefineConfig, _section("eval", params).get("refinement"))
     ids = [s.strip() for s in samples.split(",") if s.strip()]
     ecfg = from_section(
         ExtractSampleConfig, _section("plan", params).get("extract"), max_anchors=max_anchors

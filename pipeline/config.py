@@ -134,8 +134,8 @@ def from_section(
         kwargs[name] = value
     try:
         return cls(**kwargs)
-    except ValueError as err:  # a config's own check, worded "key: problem"
-        raise ParamsError(f"{where}.{err}; fix the value") from err
+    except ValueError as err:  # a value the config's own __post_init__ cannot take
+        raise ParamsError(f"{where}: {err}; fix the value") from err
 
 
 def _type_hints(cls: type) -> dict[str, Any]:
