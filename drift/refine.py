@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from drift.losses import densify_path
+
 
 @dataclass
 class RefineConfig:
@@ -71,15 +73,6 @@ def _second_difference_inverse(m: int, device: torch.device, dtype: torch.dtype)
     return (inv / inv.abs().max()).to(device=device, dtype=dtype)
 
 
-def _densify(full: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Points along (B, n, 2) polylines, k per segment, and their spacing (B, P)."""
-    s = torch.arange(k, device=full.device, dtype=full.dtype) / k
-    a, b = full[:, :-1], full[:, 1:]
-    pts = (a.unsqueeze(2) + s.view(1, 1, k, 1) * (b - a).unsqueeze(2)).flatten(1, 2)
-    ds = ((b - a).norm(dim=-1) / k).repeat_interleave(k, dim=1)
-    return pts, ds
-
-
 def distance_fields(
     obstacles: torch.Tensor, mask: torch.Tensor, reach_m: float, cell_m: float
 ) -> torch.Tensor:
@@ -106,13 +99,14 @@ def distance_fields(
 
 
 def collision_cost(
-    traj: torch.Tensor, field: torch.Tensor, half_width_m: float, radius: float, k: int
+    traj: torch.Tensor, field: torch.Tensor, half_width_m: float, radius: float, step_m: float
 ) -> torch.Tensor:
-    """(B,) Σ_p max(0, radius − d_p)² Δs over the densified path (origin prepended), d_p
-    read bilinearly from a :func:`distance_fields` ``field`` of half-width
-    ``half_width_m``."""
-    full = torch.cat([traj.new_zeros(traj.shape[0], 1, 2), traj], dim=1)
-    pts, ds = _densify(full, k)
+    """(B,) Σ_p max(0, radius − d_p)² Δs over the path densified as L_coll densifies it
+    (:func:`drift.losses.densify_path`, origin prepended), d_p read bilinearly from a
+    :func:`distance_fields` ``field`` of half-width ``half_width_m``."""
+    pts = densify_path(traj, step_m)
+    seg = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)
+    ds = torch.cat([seg, seg[:, -1:]], dim=1)  # each point's share of the arc, as L_coll
     # cell centres lie at -w + (i + 0.5) cell: align_corners=False maps them exactly
     grid = (pts / half_width_m).unsqueeze(1)  # B, 1, P, 2 in [-1, 1]
     d = torch.nn.functional.grid_sample(
@@ -156,14 +150,13 @@ def refine(
     start = _bent(traj.detach(), offsets)  # B·C, M, 2
     fields = field.repeat_interleave(c, dim=0)
     inv = _second_difference_inverse(m, traj.device, traj.dtype)
-    k = max(1, math.ceil(2.0 / cfg.step_m))
     free = start[:, :-1].clone()
     last = start[:, -1:]
     with torch.enable_grad():
         for _ in range(cfg.iterations):
             free.requires_grad_(True)
             cur = torch.cat([free, last], dim=1)
-            cost = collision_cost(cur, fields, half, cfg.radius_m, k).sum()
+            cost = collision_cost(cur, fields, half, cfg.radius_m, cfg.step_m).sum()
             (grad,) = torch.autograd.grad(cost, free)
             with torch.no_grad():
                 step = torch.einsum("ij,bjc->bic", inv, grad)
@@ -171,7 +164,7 @@ def refine(
     out = torch.cat([free.detach(), last], dim=1)
     if c == 1:
         return out
-    coll = collision_cost(out, fields, half, cfg.radius_m, k).view(b, c)
+    coll = collision_cost(out, fields, half, cfg.radius_m, cfg.step_m).view(b, c)
     dev = ((out.view(b, c, m, 2) - traj.detach().unsqueeze(1)) ** 2).sum(-1).mean(-1)
     best = (coll + cfg.select_deviation * dev).argmin(dim=1)
     return out.view(b, c, m, 2)[torch.arange(b, device=traj.device), best]
