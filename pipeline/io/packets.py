@@ -138,9 +138,9 @@ class VelodyneDecoder:
             raise BagFormatError(f"undecodable Velodyne packets ({err})") from err
         pts = np.asarray(points, dtype=np.float32).reshape(-1, 8)
         head = int(msg.header.stamp.sec) * NS_PER_S + int(msg.header.stamp.nanosec)
-        # the decoder's time column is relative to its own scan stamp (the last packet's)
-        base = float(scan_stamp.host) if hasattr(scan_stamp, "host") else float(scan_stamp)
-        t = (pts[:, 4].astype(np.float64) + base - head / NS_PER_S).astype(np.float32)
+        # the decoder's time column is relative to its own scan stamp (the last packet's
+        # host time)
+        t = (pts[:, 4].astype(np.float64) + scan_stamp.host - head / NS_PER_S).astype(np.float32)
         finite = np.isfinite(pts[:, :3]).all(axis=1)
         zero = finite & ~pts[:, :3].any(axis=1)
         keep = finite & ~zero
