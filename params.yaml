@@ -6,6 +6,15 @@
 bags:
   - data/sim/*.mcap
 
+# Where the per-bag stages (simulate, extract, register, map, label, shard) run: `local`
+# (this process, bag after bag) or `ray` (one Ray task per bag; the same bytes). Not a
+# stage dependency in dvc.yaml, since it does not change what is written.
+executor:
+  backend: local          # local | ray (or --executor on each command)
+  address: null           # ray: a cluster to join (HOST:PORT, or auto); null starts a local one
+  num_cpus: null          # ray's local cluster: CPUs (null: all of this machine's)
+  temp_dir: .ray          # ray's local cluster: sessions, logs and sockets (keep the path short)
+
 # Profiles: this file is the `quick` profile (the default `dvc repro`). The `bench`
 # profile (more worlds, longer drives) is the same chain with the overrides listed in
 # README "Profiles" (`dvc exp run -S ...`).

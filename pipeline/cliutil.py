@@ -108,3 +108,25 @@ def version_option() -> Any:
         is_eager=True,
         callback=_print_version,
     )
+
+
+def _check_executor(value: str | None) -> str | None:
+    if value is not None and value not in ("local", "ray"):
+        raise typer.BadParameter(f"{value!r}: expected local or ray")
+    return value
+
+
+# --executor/--address of every per-bag stage (pipeline.executor)
+EXECUTOR_OPTION: Any = typer.Option(
+    None,
+    "--executor",
+    callback=lambda value: _check_executor(value),
+    help="local (this process, bag by bag) or ray (one Ray task per bag); "
+    "default: params.yaml executor.backend.",
+)
+ADDRESS_OPTION: Any = typer.Option(
+    None,
+    "--address",
+    help="With --executor ray: join this cluster (HOST:PORT from 'ray start --head', or "
+    "auto); default: start a local cluster for this command and stop it afterwards.",
+)

@@ -20,6 +20,7 @@ DEFAULT_PARAMS = Path("params.yaml")
 #: the top-level names of params.yaml: one section per stage, plus the bag list
 SECTIONS = (
     "bags",
+    "executor",
     "simulate",
     "extract",
     "register",

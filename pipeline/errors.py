@@ -21,6 +21,7 @@ class ExitCode(IntEnum):
     MISSING_DATA = 6  # a needed topic/table/content is absent (no PointCloud2, no motion, ...)
     INCOMPATIBLE = 7  # a table written by an incompatible schema version
     INVALID = 8  # `validate` found problems
+    EXECUTOR = 9  # a Ray task's worker died, or the cluster cannot be started or joined
 
 
 class PipelineError(Exception):
@@ -51,6 +52,12 @@ class IncompatibleError(PipelineError):
 
 class ValidationError(PipelineError):
     code = ExitCode.INVALID
+
+
+class ExecutorError(PipelineError):
+    """A bag's task failed on the Ray executor (the bag's own error keeps its own code)."""
+
+    code = ExitCode.EXECUTOR
 
 
 class UsageError(PipelineError):

@@ -7,10 +7,14 @@ from typing import Any
 
 import typer
 
-from pipeline.cliutil import handle_errors, info
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info
 from pipeline.config import DEFAULT_PARAMS, from_section, section
 from pipeline.errors import InputNotFoundError
+from pipeline.executor import Task, executor_config, run_tasks
 from pipeline.io.extracted import extract_folders
+
+# what one bag's registration declares to Ray (peak RSS 0.6 GB on a 480 s default bag)
+REGISTER_MEMORY_GB = 1.5
 
 
 @handle_errors
@@ -30,6 +34,8 @@ def register_cmd(
     ),
     force: bool = typer.Option(False, "--force", help="Recompute even if inputs are unchanged."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
+    executor: str | None = EXECUTOR_OPTION,
+    address: str | None = ADDRESS_OPTION,
 ) -> None:
     """Pose per scan from odometry (+ ICP), map.pcd, report.json and summary.json."""
     from pipeline.geometry.register import RegisterConfig, check_usable, register_bag, write_summary
@@ -46,11 +52,15 @@ def register_cmd(
     folders = extract_folders(extract_root)
     for folder in folders:  # refuse before anything is written
         check_usable(folder)
-    reports: list[dict[str, Any]] = []
-    for folder in folders:
-        report, ran = register_bag(folder, out, cfg, ground_truth, force=force)
-        reports.append(report)
-        line = f"{folder.bag_id}: {'registered' if ran else 'unchanged, skipped'}"
+    tasks = [
+        Task(folder.bag_id, register_bag, (folder, out, cfg, ground_truth), {"force": force},
+             cpus=1, memory_gb=REGISTER_MEMORY_GB)
+        for folder in folders
+    ]  # fmt: skip
+
+    def done(task: Task, result: tuple[dict[str, Any], bool]) -> None:
+        report, ran = result
+        line = f"{task.key}: {'registered' if ran else 'unchanged, skipped'}"
         if ran:
             c = report["counts"]
             line += (
@@ -60,6 +70,10 @@ def register_cmd(
         for name, a in report.get("ate", {}).items():
             line += f"; ATE xy {name} {a['xy_rmse_m']:.3f} m"
         info(line)
+
+    ex = executor_config(params_path, executor, address)
+    results = run_tasks(tasks, ex, description="register", on_result=done)
+    reports: list[dict[str, Any]] = [report for report, _ in results]
     write_summary(out, reports, summary)
 
 

@@ -7,10 +7,14 @@ from typing import Any
 
 import typer
 
-from pipeline.cliutil import handle_errors, info
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info
 from pipeline.config import DEFAULT_PARAMS, from_section, section
 from pipeline.errors import InputNotFoundError
+from pipeline.executor import Task, executor_config, run_tasks
 from pipeline.io.extracted import extract_folders
+
+# what one bag's map declares to Ray
+MAP_MEMORY_GB = 1.5
 
 
 @handle_errors
@@ -32,6 +36,8 @@ def map_cmd(
     ),
     force: bool = typer.Option(False, "--force", help="Recompute even if inputs are unchanged."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
+    executor: str | None = EXECUTOR_OPTION,
+    address: str | None = ADDRESS_OPTION,
 ) -> None:
     """Occupancy (npz, map_server pgm+yaml, png), report.json and summary.json."""
     from pipeline.grids.mapping import MapConfig, build_map, check_inputs, write_summary
@@ -45,17 +51,27 @@ def map_cmd(
     folders = extract_folders(extract)
     for folder in folders:  # refuse (motion, points, registration) before anything is written
         check_inputs(folder, register_root)
-    reports: list[dict[str, Any]] = []
-    for folder in folders:
-        report, ran = build_map(folder, register_root, out, cfg, ground_truth, force=force)
-        reports.append(report)
+    tasks = [
+        Task(folder.bag_id, build_map, (folder, register_root, out, cfg, ground_truth),
+             {"force": force}, cpus=1, memory_gb=MAP_MEMORY_GB)
+        for folder in folders
+    ]  # fmt: skip
+
+    def done(task: Task, result: tuple[dict[str, Any], bool]) -> None:
+        report, ran = result
         c = report["cells"]
-        line = f"{folder.bag_id}: {'mapped' if ran else 'unchanged, skipped'}"
+        line = f"{task.key}: {'mapped' if ran else 'unchanged, skipped'}"
         line += f" (free {c['free']}, occupied {c['occupied']}, unknown {c['unknown']} cells)"
         if "vs_truth" in report:
             vt = report["vs_truth"]
             line += f"; precision {vt['precision']:.3f}, recall {vt['recall']:.3f}"
         info(line)
+
+    params_path = None if params == DEFAULT_PARAMS else params
+    results = run_tasks(
+        tasks, executor_config(params_path, executor, address), description="map", on_result=done
+    )
+    reports: list[dict[str, Any]] = [report for report, _ in results]
     write_summary(out, reports, summary)
 
 

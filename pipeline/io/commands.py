@@ -8,15 +8,18 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from pipeline.cliutil import handle_errors, info, progress, warn
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, progress, warn
 from pipeline.config import DEFAULT_PARAMS, from_section, load_params
 from pipeline.errors import InputNotFoundError
-from pipeline.io.extract import ExtractConfig, extract_bag
+from pipeline.executor import Task, executor_config, run_tasks
+from pipeline.io.extract import ExtractConfig, ExtractResult, extract_bag
 
 if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
 
 DEFAULT_OUT = Path("extract")
+# what one bag's extraction declares to Ray (it streams in row groups)
+EXTRACT_MEMORY_GB = 1.0
 
 
 def resolve_bags(bags: list[Path], params: dict[str, object], params_path: Path) -> list[Path]:
@@ -70,6 +73,8 @@ def extract_cmd(
     ),
     force: bool = typer.Option(False, "--force", help="Redo even if the output is up to date."),
     params: Path = typer.Option(DEFAULT_PARAMS, "--params", help="params.yaml to read."),
+    executor: str | None = EXECUTOR_OPTION,
+    address: str | None = ADDRESS_OPTION,
 ) -> None:
     """Extract LiDAR scans, odometry and static TF of each bag into Parquet tables.
 
@@ -87,30 +92,38 @@ def extract_cmd(
         odom_topic=odom_topic,
         msg_dir=str(msg_dir) if msg_dir is not None else None,
     )
-    for bag in resolve_bags(bags or [], all_params, params):
-        with progress() as bar:
-            task = bar.add_task(f"extract {bag.name}", total=None)
+    found = resolve_bags(bags or [], all_params, params)
+    ex = executor_config(
+        params if params != DEFAULT_PARAMS or params.exists() else None, executor, address
+    )
+    options = {"force": force, "lidar_model": lidar_model, "calibration": calibration}
+    tasks = [
+        Task(str(bag), extract_bag, (bag, out, cfg), options, memory_gb=EXTRACT_MEMORY_GB)
+        for bag in found
+    ]
+    if ex.backend == "local":
+        for t in tasks:  # one progress bar per bag, message by message
+            with progress() as bar:
+                task = bar.add_task(f"extract {Path(t.key).name}", total=None)
 
-            def step(done: int, total: int, bar: Progress = bar, task: TaskID = task) -> None:
-                bar.update(task, completed=done, total=total)
+                def step(done: int, total: int, bar: Progress = bar, task: TaskID = task) -> None:
+                    bar.update(task, completed=done, total=total)
 
-            result = extract_bag(
-                bag,
-                out,
-                cfg,
-                force=force,
-                on_progress=step,
-                lidar_model=lidar_model,
-                calibration=calibration,
-            )
-        if result.skipped:
-            info(f"{bag}: up to date ({result.out_dir}); --force redoes it")
-        else:
-            for w in result.manifest.get("warnings", []):
-                warn(f"{bag}: {w}")
-            n = result.manifest["extracted"]
-            info(f"{bag}: {n['scans']} scans, {n['odom']} odom rows -> {result.out_dir}")
-        typer.echo(str(result.out_dir))
+                _report(t.key, extract_bag(*t.args, **t.kwargs, on_progress=step))
+    else:
+        run_tasks(tasks, ex, description="extract", on_result=lambda t, r: _report(t.key, r))
+
+
+def _report(bag: str, result: ExtractResult) -> None:
+    """The bag's lines on stderr, and its output folder on stdout."""
+    if result.skipped:
+        info(f"{bag}: up to date ({result.out_dir}); --force redoes it")
+    else:
+        for w in result.manifest.get("warnings", []):
+            warn(f"{bag}: {w}")
+        n = result.manifest["extracted"]
+        info(f"{bag}: {n['scans']} scans, {n['odom']} odom rows -> {result.out_dir}")
+    typer.echo(str(result.out_dir))
 
 
 def register(app: typer.Typer) -> None:

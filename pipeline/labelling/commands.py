@@ -10,16 +10,19 @@ from typing import Any
 import typer
 
 from pipeline.atomic import params_hash, write_json
-from pipeline.cliutil import handle_errors, info, progress
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, progress
 from pipeline.config import from_section, section
+from pipeline.executor import ExecutorConfig, Task, executor_config, run_tasks
 from pipeline.geometry.obstacles import Clearance
 from pipeline.io.extracted import extract_folders
 from pipeline.labelling.clouds import CloudSpec
 from pipeline.labelling.config import LabelConfig, SplitConfig
-from pipeline.labelling.labeller import LABELS, BagResult, existing_hash, inputs_hash, label_bag
+from pipeline.labelling.labeller import LABELS, existing_hash, inputs_hash, label_bag
 from pipeline.labelling.split import TEST, TRAIN, bag_test_set
 
 REPORT = "report.json"
+# what one bag's labelling declares to Ray
+LABEL_MEMORY_GB = 2.0
 
 
 def run_label(
@@ -33,6 +36,7 @@ def run_label(
     force: bool = False,
     report_path: Path | None = None,
     clouds: CloudSpec | None = None,
+    executor: ExecutorConfig | None = None,
 ) -> dict[str, Any]:
     """Label every bag under ``extract_root``; write ``out/<bag_id>/`` and the report.
 
@@ -59,36 +63,46 @@ def run_label(
         except (json.JSONDecodeError, AttributeError):
             previous = {}
     bags: dict[str, Any] = {}
-    with progress() as bar:
-        task = bar.add_task("label", total=len(folders))
-        for folder in folders:
-            bag_is_test = None if test_bags is None else folder.bag_id in test_bags
-            digest = inputs_hash(
+    tasks: list[Task] = []
+    for folder in folders:
+        bag_is_test = None if test_bags is None else folder.bag_id in test_bags
+        digest = inputs_hash(
+            folder,
+            register_root / folder.bag_id,
+            map_root / folder.bag_id,
+            {**params, "bag_is_test": bag_is_test},
+        )
+        target = out / folder.bag_id / LABELS
+        if not force and existing_hash(target) == digest and folder.bag_id in previous:
+            entry = dict(previous[folder.bag_id])
+            entry["skipped_unchanged"] = True
+            bags[folder.bag_id] = entry
+            info(f"{folder.bag_id}: labels unchanged, skipped (use --force to redo)")
+        else:
+            bags[folder.bag_id] = None  # keeps the bags' order in the report
+            args = (
                 folder,
                 register_root / folder.bag_id,
                 map_root / folder.bag_id,
-                {**params, "bag_is_test": bag_is_test},
+                out / folder.bag_id,
+                cfg,
+                split_cfg,
+                bag_is_test,
+                digest,
+                clouds,
             )
-            target = out / folder.bag_id / LABELS
-            if not force and existing_hash(target) == digest and folder.bag_id in previous:
-                entry = dict(previous[folder.bag_id])
-                entry["skipped_unchanged"] = True
-                bags[folder.bag_id] = entry
-                info(f"{folder.bag_id}: labels unchanged, skipped (use --force to redo)")
-            else:
-                result: BagResult = label_bag(
-                    folder,
-                    register_root / folder.bag_id,
-                    map_root / folder.bag_id,
-                    out / folder.bag_id,
-                    cfg,
-                    split_cfg,
-                    bag_is_test,
-                    digest,
-                    clouds,
-                )
-                bags[folder.bag_id] = result.report()
-            bar.advance(task)
+            tasks.append(Task(folder.bag_id, label_bag, args, memory_gb=LABEL_MEMORY_GB))
+    ex = executor if executor is not None else ExecutorConfig()
+    if ex.backend == "local":
+        with progress() as bar:
+            task_id = bar.add_task("label", total=len(tasks))
+            results = run_tasks(
+                tasks, ex, description="label", on_result=lambda _t, _r: bar.advance(task_id)
+            )
+    else:
+        results = run_tasks(tasks, ex, description="label")
+    for t, result in zip(tasks, results, strict=True):
+        bags[t.key] = result.report()
     totals = {s: sum(int(b["samples"].get(s, 0)) for b in bags.values()) for s in (TRAIN, TEST)}
     report = {
         "params_hash": params_hash(params),
@@ -119,6 +133,8 @@ def label_cmd(
     report: Path | None = typer.Option(
         None, "--report", help="Where to write the report (default: OUT/report.json)."
     ),
+    executor: str | None = EXECUTOR_OPTION,
+    address: str | None = ADDRESS_OPTION,
 ) -> None:
     """A* labels (16 waypoints, 15 m) for anchors at lidar_hz, split spatially into train/test.
 
@@ -151,6 +167,7 @@ def label_cmd(
         force=force,
         report_path=report,
         clouds=clouds,
+        executor=executor_config(params, executor, address),
     )
     typer.echo(json.dumps({"out": str(out), **result["totals"]}))
 

@@ -36,7 +36,7 @@ Layout of one split's entry (``splits.<split>``)::
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -149,6 +149,18 @@ class AdequacyAccumulator:
         s.line_hit.append(bool(line[0]))
         for k in _GT_KEYS:
             s.gt[k].append(float(scored[k][0]))
+
+    def merge(self, other: AdequacyAccumulator) -> None:
+        """Append ``other``'s rows after this one's (split by split), as if they had been
+        added here in that order."""
+        for name, theirs in other._splits.items():
+            mine = self._splits.setdefault(name, _Split())
+            for f in fields(_Split):
+                if f.name == "gt":
+                    for k in _GT_KEYS:
+                        mine.gt[k].extend(theirs.gt[k])
+                else:
+                    getattr(mine, f.name).extend(getattr(theirs, f.name))
 
     def result(self, splits: Iterable[str] | None = None) -> dict[str, Any]:
         """The adequacy record: settings plus one entry per split (all splits by default)."""

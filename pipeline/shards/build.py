@@ -23,6 +23,7 @@ import pyarrow.parquet as pq
 
 from pipeline.atomic import atomic_dir, params_hash, sha256_file
 from pipeline.errors import InputNotFoundError, MissingDataError, PipelineError
+from pipeline.executor import ExecutorConfig, Task, run_tasks
 from pipeline.geometry.obstacles import Clearance, ObstacleBand, obstacle_mask, path_hits
 from pipeline.grids.occupancy_map import OccupancyMap
 from pipeline.io.extracted import SCANS, TF_STATIC, ExtractFolder
@@ -42,6 +43,11 @@ if TYPE_CHECKING:
     from pipeline.mining.metrics import ChallengeThresholds
     from pipeline.shards.config import ShardConfig
 
+# the Ray executor's per-bag row files, inside the shards' temp folder
+_PARTS = ".parts"
+_EMPTY = pa.schema([])
+#: what one bag's sharding declares to Ray (one bag's labels plus a few scans)
+SHARD_MEMORY_GB = 2.0
 # rows converted to Arrow at a time
 _BATCH_ROWS = 128
 _MB = 1 << 20
@@ -297,6 +303,61 @@ def _accumulate(stats: StatsAccumulator, table: pa.Table) -> None:
         stats.update(name, np.asarray(value, dtype=np.float64))
 
 
+def bag_part(
+    bag: str,
+    labels_root: Path,
+    extract_root: Path,
+    register_root: Path,
+    map_root: Path,
+    cfg: ShardConfig,
+    thresholds: ChallengeThresholds,
+    check: Clearance | None,
+    metrics: MetricsConfig,
+    parts: Path,
+) -> tuple[Path, Counter[str], AdequacyAccumulator]:
+    """One bag's rows (:func:`bag_rows`) into ``parts/<bag>.arrow``, for a Ray task.
+
+    Returns the part's path, the labels dropped per split and the bag's adequacy rows; the
+    driver writes the parts into the shards in bag order (:func:`_read_part`), so the
+    shards are the bytes that the local executor writes.
+    """
+    dropped: Counter[str] = Counter()
+    adequacy = AdequacyAccumulator(metrics)
+    path = parts / f"{bag}.arrow"
+    writer: pa.ipc.RecordBatchFileWriter | None = None
+    sizes: list[int] = []
+    rows = bag_rows(
+        bag, labels_root, extract_root, register_root, map_root, cfg, thresholds, check,
+        dropped, adequacy,
+    )  # fmt: skip
+    for table in rows:
+        if writer is None:
+            writer = pa.ipc.new_file(path, table.schema)
+        batches = table.to_batches()
+        sizes.append(len(batches))
+        for b in batches:
+            writer.write_batch(b)
+    if writer is None:
+        pa.ipc.new_file(path, _EMPTY).close()
+    else:
+        writer.close()
+    path.with_suffix(".json").write_text(json.dumps(sizes))
+    return path, dropped, adequacy
+
+
+def _read_part(path: Path) -> Iterator[pa.Table]:
+    """The tables :func:`bag_part` wrote, one by one, chunked as they were yielded."""
+    sizes = json.loads(path.with_suffix(".json").read_text())
+    path.with_suffix(".json").unlink()
+    with pa.memory_map(str(path)) as source:
+        reader = pa.ipc.open_file(source)
+        k = 0
+        for n in sizes:
+            batches = [reader.get_batch(k + j) for j in range(n)]
+            k += n
+            yield pa.Table.from_batches(batches)
+
+
 def run_shard(
     labels_root: Path,
     extract_root: Path,
@@ -309,6 +370,7 @@ def run_shard(
     check: Clearance | None = None,
     metrics: MetricsConfig | None = None,
     force: bool = False,
+    executor: ExecutorConfig | None = None,
 ) -> tuple[DatasetInfo, bool]:
     """Build (or keep, when unchanged) the shards directory ``out``.
 
@@ -338,25 +400,41 @@ def run_shard(
         writers = {s: ShardWriter(tmp, s, max_bytes) for s in (TRAIN, TEST)}
         stats = StatsAccumulator(STAT_FEATURES)
         dropped: Counter[str] = Counter()
-        for bag in bags:
-            for table in bag_rows(
-                bag,
-                labels_root,
-                extract_root,
-                register_root,
-                map_root,
-                cfg,
-                thresholds,
-                check,
-                dropped,
-                adequacy,
-            ):
+
+        def consume(tables: Iterator[pa.Table]) -> None:
+            for table in tables:
                 for split, writer in writers.items():
                     part = table.filter(pa.compute.equal(table.column("split"), split))
                     if part.num_rows:
                         writer.add(part)
                         if split == STATS_SPLIT:
                             _accumulate(stats, part)
+
+        roots = (labels_root, extract_root, register_root, map_root)
+        ex = executor if executor is not None else ExecutorConfig()
+        if ex.backend == "local":
+            for bag in bags:
+                consume(bag_rows(bag, *roots, cfg, thresholds, check, dropped, adequacy))
+        else:
+            parts = tmp / _PARTS
+            parts.mkdir()
+            tasks = [
+                Task(
+                    bag,
+                    bag_part,
+                    (bag, *roots, cfg, thresholds, check, adequacy.metrics, parts.absolute()),
+                    memory_gb=SHARD_MEMORY_GB,
+                )
+                for bag in bags
+            ]
+            # the bags' rows are written in bag order, whatever order the tasks end in
+            for result in run_tasks(tasks, ex, description="shard"):
+                path, counts, bag_adequacy = result
+                dropped.update(counts)
+                adequacy.merge(bag_adequacy)
+                consume(_read_part(path))
+                path.unlink()
+            parts.rmdir()
         for w in writers.values():
             w.close()
         info = DatasetInfo(

@@ -7,8 +7,9 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from pipeline.cliutil import handle_errors, info, warn
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, warn
 from pipeline.config import from_section, section
+from pipeline.executor import executor_config
 from pipeline.geometry.obstacles import Clearance
 from pipeline.mining.metrics import ChallengeThresholds
 from pipeline.shards.build import run_shard, summary
@@ -59,6 +60,8 @@ def shard_cmd(
     max_shard_mb: float | None = typer.Option(
         None, "--max-shard-mb", help="Override shard.max_shard_mb."
     ),
+    executor: str | None = EXECUTOR_OPTION,
+    address: str | None = ADDRESS_OPTION,
 ) -> None:
     """Sample rows (LiDAR of the last 3 scans, velocity, goals, A* and expert trajectories,
     challenge metrics) into OUT/{train,test}/part-*.parquet with OUT/meta/info.json and
@@ -83,6 +86,7 @@ def shard_cmd(
         check=check,
         metrics=metrics,
         force=force,
+        executor=executor_config(params, executor, address),
     )
     if skipped:
         info(f"{out}: inputs unchanged, kept as is (use --force to rebuild)")

@@ -41,8 +41,13 @@ from pipeline.sim.route import Clearance, plan_route
 from pipeline.sim.world import World, generate_world
 from schemas.tables import TRUTH, schema_metadata
 
+#: what one world's simulation declares to Ray (peak RSS of a 480 s default world)
+SIM_MEMORY_GB = 1.5
+
 if TYPE_CHECKING:
     from collections.abc import Callable
+
+    from pipeline.executor import ExecutorConfig
 
 __all__ = ["FORMATS", "SimConfig", "simulate", "simulate_world", "world_stem"]
 
@@ -262,11 +267,13 @@ def simulate(
     *,
     force: bool = False,
     on_progress: Callable[[int, float], None] | None = None,
+    executor: ExecutorConfig | None = None,
 ) -> list[Path]:
     """Simulate ``cfg.worlds`` drives into ``out_dir``; returns the bag paths, world by world.
 
     A second call with the same config finds ``sim_manifest.json`` and does nothing
-    (unless ``force``). ``on_progress(world_index, fraction)`` is called per scan.
+    (unless ``force``). ``on_progress(world_index, fraction)`` is called per scan (with the
+    ``local`` executor; with ``ray`` one task per world runs and progress is per world).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -275,10 +282,19 @@ def simulate(
         return _expected(cfg, out_dir)
     # a stale manifest must not vouch for half-written outputs
     (out_dir / MANIFEST).unlink(missing_ok=True)
-    worlds = []
-    for i in range(cfg.worlds):
-        cb = None if on_progress is None else (lambda f, i=i: on_progress(i, f))
-        worlds.append(simulate_world(cfg, i, out_dir, cb))
+    if executor is None or executor.backend == "local":
+        worlds = []
+        for i in range(cfg.worlds):
+            cb = None if on_progress is None else (lambda f, i=i: on_progress(i, f))
+            worlds.append(simulate_world(cfg, i, out_dir, cb))
+    else:
+        from pipeline.executor import Task, run_tasks
+
+        tasks = [
+            Task(world_stem(i), simulate_world, (cfg, i, out_dir), memory_gb=SIM_MEMORY_GB)
+            for i in range(cfg.worlds)
+        ]
+        worlds = run_tasks(tasks, executor, description="simulate")
     total = sum(w["seconds"]["total"] for w in worlds)
     write_json(
         out_dir / MANIFEST,

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import typer
 
-from pipeline.cliutil import handle_errors, info, progress
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, progress
 from pipeline.config import from_section, section
+from pipeline.executor import executor_config
 
 DEFAULT_OUT = Path("data/sim")
 
@@ -31,6 +32,8 @@ def simulate_cmd(
     force: bool = typer.Option(
         False, "--force", help="Regenerate even if the outputs are up to date."
     ),
+    executor: str | None = EXECUTOR_OPTION,
+    address: str | None = ADDRESS_OPTION,
 ) -> None:
     """Simulate a Husky with a VLP-16 driving procedural outdoor worlds; write the bags.
 
@@ -54,7 +57,10 @@ def simulate_cmd(
         def on_progress(world: int, fraction: float) -> None:
             bar.update(tasks[world], completed=fraction)
 
-        paths = simulate(cfg, out_dir, force=force, on_progress=on_progress)
+        ex = executor_config(params, executor, address)
+        if ex.backend != "local":
+            bar.stop()  # the executor shows progress across worlds
+        paths = simulate(cfg, out_dir, force=force, on_progress=on_progress, executor=ex)
     info(f"{len(paths)} bag(s) in {out_dir}")
     for p in paths:
         typer.echo(str(p))
