@@ -128,6 +128,13 @@ def train_cmd(
     device: Device | None = typer.Option(
         None, "--device", help="cpu, cuda or auto (default: train.device)."
     ),
+    nproc: int = typer.Option(
+        1,
+        "--nproc",
+        min=1,
+        help="Data-parallel processes (torch DDP: gloo on CPU, nccl on CUDA) sharing the "
+        "same global batch; under torchrun, leave it at 1.",
+    ),
     params: Path = PARAMS_OPT,
 ) -> None:
     """Train a planner on SHARDS; writes a checkpoint folder and dvclive logs to OUT."""
@@ -160,6 +167,7 @@ def train_cmd(
         cfg,
         _metrics_cfg(params),
         resume,
+        nproc=nproc,
     )
     typer.echo(json.dumps(summary, sort_keys=True))
 

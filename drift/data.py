@@ -376,6 +376,7 @@ class ShardDataset(Dataset[dict[str, Any]]):
         # augmentation: training rows only, from a generator the caller may reseed
         self.augment = bool(self.cfg.augment and part == "train")
         self.rng = np.random.default_rng(0)
+        self.aug_seed = 0
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
@@ -383,7 +384,15 @@ class ShardDataset(Dataset[dict[str, Any]]):
     def sample_ids(self) -> list[str]:
         return [self.shards[s].sample_id[r] for s, r in self.index]
 
-    def __getitem__(self, i: int) -> dict[str, Any]:
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
+        """Row ``key``, or ``(row, epoch)``: then its augmentation is drawn from a generator
+        seeded by (``aug_seed``, epoch, row), the same in every process and worker
+        (:class:`drift.distributed.GlobalBatchSampler` hands out such keys)."""
+        if isinstance(key, tuple):
+            i, epoch = int(key[0]), int(key[1])
+            rng = np.random.default_rng([self.aug_seed, epoch, i])
+        else:
+            i, rng = int(key), self.rng
         s, r = (int(v) for v in self.index[i])
         sh = self.shards[s]
         sid = sh.sample_id[r]
@@ -404,7 +413,7 @@ class ShardDataset(Dataset[dict[str, Any]]):
             "traj": sh.traj[r].reshape(HORIZON, 2),
             "challenge": bool(sh.challenge[r]),
         }
-        return augment_row(row, self.rng, self.cfg) if self.augment else row
+        return augment_row(row, rng, self.cfg) if self.augment else row
 
 
 def _pad(arrays: Sequence[np.ndarray], width: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -57,7 +57,12 @@ class Diffusion(nn.Module):
     def sample_t(
         self, batch: int, device: torch.device, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """Training steps, uniform over [0, T)."""
+        """Training steps, uniform over [0, T) (drawn for the global batch of a
+        data-parallel step, :mod:`drift.distributed`, unless ``generator`` is given)."""
+        if generator is None:
+            from drift import distributed as D
+
+            return D.randint(self.steps, batch, device=device)
         return torch.randint(0, self.steps, (batch,), device=device, generator=generator)
 
     def timesteps(self, sampler: str, steps: int | None) -> list[int]:

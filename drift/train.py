@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from drift import distributed as D
 from drift import metrics as M
 from drift.data import DataConfig, ShardDataset, batch_to, collate, load_stats, seed_worker
 from drift.errors import CheckpointError, DataError
@@ -207,6 +209,17 @@ def _state(planner: Planner, ema: EMA, opt: torch.optim.Optimizer, step: int) ->
     }
 
 
+class _LossModule(torch.nn.Module):
+    """A planner whose forward() is its training loss (what DDP wraps)."""
+
+    def __init__(self, planner: Planner) -> None:
+        super().__init__()
+        self.planner = planner
+
+    def forward(self, batch: Any, weights: Any) -> dict[str, torch.Tensor]:
+        return self.planner.loss(batch, weights)  # type: ignore[no-any-return]
+
+
 def train(
     shards: Path,
     out: Path,
@@ -215,22 +228,61 @@ def train(
     cfg: TrainConfig,
     mcfg: M.MetricsConfig | None = None,
     resume: bool = False,
+    nproc: int = 1,
 ) -> dict[str, Any]:
-    """Train one planner; returns a summary (steps, throughput, last losses, validation)."""
+    """Train one planner; returns a summary (steps, throughput, last losses, validation).
+
+    ``nproc`` > 1 trains data-parallel in that many processes (:mod:`drift.distributed`)
+    with the same global batch; under ``torchrun`` (RANK and WORLD_SIZE set) this process
+    is one of them. Rank 0 validates, logs and writes the checkpoints; the summary of
+    rank 0 is returned.
+    """
+    if nproc > 1 and D.from_env() is None:
+        if cfg.batch_size % nproc:
+            raise DataError(
+                f"--nproc {nproc}: train.batch_size {cfg.batch_size} does not split into "
+                f"{nproc} equal shares; pick a batch size divisible by {nproc}"
+            )
+        D.spawn(nproc, _train_rank, shards, out, model, ablate, cfg, mcfg, resume)
+        summary: dict[str, Any] = json.loads((Path(out) / SUMMARY_FILE).read_text())
+        return summary
+    return _train(shards, out, model, ablate, cfg, mcfg, resume)
+
+
+def _train_rank(*args: Any) -> None:
+    """One rank of a spawned data-parallel run (its summary is written by rank 0)."""
+    _train(*args)
+
+
+def _train(
+    shards: Path,
+    out: Path,
+    model: str,
+    ablate: str | None,
+    cfg: TrainConfig,
+    mcfg: M.MetricsConfig | None = None,
+    resume: bool = False,
+) -> dict[str, Any]:
     from dvclive.live import Live
 
     from pipeline.cliutil import info, progress
 
     mcfg = mcfg or M.MetricsConfig()
     device = resolve_device(cfg.device)
+    rank, world = D.from_env() or (0, 1)
+    main = rank == 0
+    if world > 1:
+        D.init(rank, world, device)
+        if device.type == "cuda":
+            device = torch.device("cuda", torch.cuda.current_device())
     if cfg.threads > 0 and device.type == "cpu":
-        torch.set_num_threads(cfg.threads)
+        torch.set_num_threads(max(1, cfg.threads // world))
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     out = Path(out)
     stats = load_stats(shards)
     train_ds = ShardDataset(shards, "train", cfg.data, part="train")
-    train_ds.rng = np.random.default_rng(cfg.seed)
+    train_ds.aug_seed = cfg.seed
     val_cfg = dataclasses.replace(cfg.data, max_obstacles=None, augment=False)
     val_ds = ShardDataset(shards, "train", val_cfg, part="val", share=train_ds)
     if len(train_ds) == 0:
@@ -242,16 +294,20 @@ def train(
     val_loader: DataLoader[Any] = DataLoader(
         torch.utils.data.Subset(val_ds, val_idx), batch_size=cfg.batch_size, collate_fn=collate
     )
-    gen = torch.Generator().manual_seed(cfg.seed)
+    sampler = D.GlobalBatchSampler(
+        len(train_ds),
+        cfg.batch_size,
+        cfg.seed,
+        rank=rank,
+        world=world,
+        drop_last=len(train_ds) > cfg.batch_size,
+    )
     loader: DataLoader[Any] = DataLoader(
         train_ds,
-        batch_size=cfg.batch_size,
-        shuffle=True,
-        drop_last=len(train_ds) > cfg.batch_size,
+        batch_sampler=sampler,
         collate_fn=collate,
         num_workers=cfg.num_workers,
         worker_init_fn=seed_worker,
-        generator=gen,
         persistent_workers=cfg.num_workers > 0,
     )
     model_cfg = _merge(cfg.model, cfg.models.get(model) or {})
@@ -260,7 +316,7 @@ def train(
     planner = build_planner(model, ablate, model_cfg, stats).to(device)
     ema = EMA(planner, cfg.ema_decay)
     opt = torch.optim.AdamW(planner.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps_per_epoch = max(1, len(loader))
+    steps_per_epoch = max(1, sampler.batches())
     total = steps_per_epoch * cfg.epochs
     if cfg.max_steps is not None:
         total = min(total, cfg.max_steps)
@@ -275,6 +331,16 @@ def train(
         ema.model.load_state_dict(state["ema"])
         opt.load_state_dict(state["optimizer"])
         step = int(state["step"])
+        # the resumed run sees the batches the uninterrupted one would have seen next
+        sampler.epoch, sampler.skip = divmod(step, steps_per_epoch)
+    losses_of: Any = planner.loss
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        # DDP averages the gradients of its forward(); the loss is the planner's loss
+        losses_of = DistributedDataParallel(
+            _LossModule(planner), find_unused_parameters=True, broadcast_buffers=False
+        )
     meta = {
         "model": model,
         "ablate": ablate,
@@ -283,7 +349,11 @@ def train(
         "shards": str(shards),
     }
     out.mkdir(parents=True, exist_ok=True)
-    live = Live(dir=str(out / "dvclive"), resume=resume, save_dvc_exp=False, dvcyaml=False)
+    live = (
+        Live(dir=str(out / "dvclive"), resume=resume, save_dvc_exp=False, dvcyaml=False)
+        if main
+        else None
+    )
     val: dict[str, float] = {}
     logs: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -291,6 +361,8 @@ def train(
     seen = 0
 
     def checkpoint() -> None:
+        if not main:
+            return
         save_checkpoint(out, ema.model, {**meta, "step": step}, stats)
         from pipeline.atomic import atomic_path
 
@@ -308,32 +380,38 @@ def train(
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * lr_factor(step, cfg.warmup_steps, total, cfg.min_lr_ratio)
                 stage = 1 if step < stage1_steps else 2
-                losses = planner.loss(batch_to(batch, device), cfg.loss.stage(stage))
+                b = int(batch["traj"].shape[0])
+                offset = sampler.shares(b * world)[rank][0]
+                with D.step_noise(cfg.seed, step, b * world, offset):
+                    losses = losses_of(batch_to(batch, device), cfg.loss.stage(stage))
                 opt.zero_grad(set_to_none=True)
                 losses["loss"].backward()
                 gnorm = torch.nn.utils.clip_grad_norm_(planner.parameters(), cfg.grad_clip)
                 opt.step()
                 ema.update(planner, step)
                 step += 1
-                seen += int(batch["traj"].shape[0])
-                logs = {f"train/{k}": float(v.detach()) for k, v in losses.items()}
+                seen += b * world
+                logs = {f"train/{k}": D.mean(float(v.detach()), world) for k, v in losses.items()}
                 logs["train/grad_norm"] = float(gnorm)
                 logs["train/lr"] = opt.param_groups[0]["lr"]
                 logs["train/stage"] = float(stage)
-                for k, v in logs.items():
-                    live.log_metric(k, v)
-                if step % cfg.val_every == 0 or step == total:
+                if live is not None:
+                    for k, v in logs.items():
+                        live.log_metric(k, v)
+                if main and (step % cfg.val_every == 0 or step == total):
                     val = validate(ema.model, val_loader, device, cfg, mcfg)
                     for k, v in val.items():
-                        live.log_metric(f"val/{k}", v)
-                live.next_step()
+                        live.log_metric(f"val/{k}", v)  # type: ignore[union-attr]
+                if live is not None:
+                    live.next_step()
                 if step % cfg.checkpoint_every == 0 or step == total:
                     checkpoint()
                 bar.update(task, completed=step)
     elapsed = time.perf_counter() - t0
     if step == start_step:
         checkpoint()
-    live.end()
+    if live is not None:
+        live.end()
     throughput = seen / elapsed if elapsed > 0 and seen else 0.0
     summary = {
         "steps": step,
@@ -341,11 +419,25 @@ def train(
         "samples_per_s": round(throughput, 2),
         "device": str(device),
         "threads": torch.get_num_threads(),
+        "nproc": world,
         "train_rows": len(train_ds),
         "val_rows": len(val_idx),
         "last": logs,
         "val": val,
     }
+    if world > 1:
+        import torch.distributed as dist
+
+        # the replicas must hold the same weights: rank 0's copy against every rank's
+        flat = torch.cat([p.detach().reshape(-1) for p in planner.parameters()])
+        ref = flat.clone()
+        dist.broadcast(ref, 0)
+        diff = (flat - ref).abs().max().reshape(1)
+        dist.all_reduce(diff, op=dist.ReduceOp.MAX)
+        summary["replica_max_abs_diff"] = float(diff.item())
+        dist.destroy_process_group()
+    if not main:
+        return summary
     from pipeline.atomic import write_json
 
     write_json(out / SUMMARY_FILE, summary)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from drift import distributed as D
 from drift import losses as L
 from drift.data import Normalizer
 from drift.models.base import HORIZON
@@ -83,7 +84,7 @@ class CVAEPlanner(BaselinePlanner):
         mu, logvar = self.posterior(post_in).chunk(2, dim=-1)
         # a bounded log-variance keeps exp() finite early in training
         logvar = logvar.clamp(-10.0, 10.0)
-        z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+        z = mu + D.randn_like(mu) * (0.5 * logvar).exp()
         recon = self.decode(z, cond) + base
         kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(-1).mean()
         beta = (weights or {}).get("kl", self.cfg.kl_weight)

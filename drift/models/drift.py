@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from drift import distributed as D
 from drift import losses as L
 from drift.data import Normalizer
 from drift.diffusion import Diffusion
@@ -198,7 +199,7 @@ class DriftPlanner(Planner):
         enc = self.encode(batch)
         b = x0.shape[0]
         t = self.diffusion.sample_t(b, x0.device)
-        x_t = self.diffusion.q_sample(x0, t, torch.randn_like(x0))
+        x_t = self.diffusion.q_sample(x0, t, D.randn_like(x0))
         prev = None
         if self.self_conditioned:
             # half the rows see the straight line as their estimate, half a first pass's
@@ -208,7 +209,7 @@ class DriftPlanner(Planner):
                 first = self.predict_x0(x_t, t, enc, c_target, line).clamp(
                     -self.diffusion.clip, self.diffusion.clip
                 )
-            use = torch.rand(b, 1, 1, device=x0.device) < 0.5
+            use = D.rand(b, 1, 1, device=x0.device) < 0.5
             prev = torch.where(use, first, line)
         x0_hat = self.predict_x0(x_t, t, enc, c_target, prev)
         pred = norm.traj_to_metres(x0_hat)

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import nn
 
+from drift import distributed as D
 from drift import losses as L
 from drift.data import Normalizer
 from drift.diffusion import Diffusion
@@ -105,7 +106,7 @@ class DTGPlanner(BaselinePlanner):
         x0 = self.normalizer.traj_to_norm(batch["traj"])
         b = x0.shape[0]
         t = self.diffusion.sample_t(b, x0.device)
-        x_t = self.diffusion.q_sample(x0, t, torch.randn_like(x0))
+        x_t = self.diffusion.q_sample(x0, t, D.randn_like(x0))
         ctx = self.static_context(self.scene_goal(batch), t)
         x0_hat = self.denoiser(x_t, ctx) + self.anchor(batch)
         return self.total(L.l_simple(x0_hat, x0), x0_hat, batch, weights)
