@@ -283,3 +283,7 @@ register_report(app)
 
 def main() -> None:
     app()
+
+
+if __name__ == "__main__":  # torchrun --nproc-per-node N -m drift.cli train ...
+    main()
