@@ -7,6 +7,7 @@ leaf module of ``pipeline`` (and its CLI helpers) is imported, never its bag I/O
 from __future__ import annotations
 
 from pipeline.errors import (
+    BagFormatError,
     IncompatibleError,
     InputNotFoundError,
     MissingDataError,
@@ -26,4 +27,14 @@ class CheckpointError(IncompatibleError):
     """A checkpoint this release cannot load (exit 7)."""
 
 
-__all__ = ["CheckpointError", "DataError", "DataNotFoundError", "PipelineError"]
+class CorruptCheckpointError(BagFormatError):
+    """A checkpoint file that is empty, truncated or not a torch file (exit 4)."""
+
+
+__all__ = [
+    "CheckpointError",
+    "CorruptCheckpointError",
+    "DataError",
+    "DataNotFoundError",
+    "PipelineError",
+]

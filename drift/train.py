@@ -34,7 +34,7 @@ from drift import metrics as M
 from drift.data import DataConfig, ShardDataset, batch_to, collate, load_stats, seed_worker
 from drift.errors import CheckpointError, DataError
 from drift.losses import LossWeights
-from drift.models.registry import build_planner, save_checkpoint
+from drift.models.registry import build_planner, read_weights, save_checkpoint
 
 if TYPE_CHECKING:
     from drift.models.base import Planner
@@ -326,7 +326,7 @@ def _train(
     if resume:
         if not last.is_file():
             raise CheckpointError(f"{last}: nothing to resume from; run without --resume first")
-        state = torch.load(last, map_location=device, weights_only=True)
+        state = read_weights(last, device)
         planner.load_state_dict(state["model"])
         ema.model.load_state_dict(state["ema"])
         opt.load_state_dict(state["optimizer"])

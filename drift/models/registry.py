@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from drift.errors import CheckpointError, DataNotFoundError
+from drift.errors import CheckpointError, CorruptCheckpointError, DataNotFoundError
 
 if TYPE_CHECKING:
     from drift.models.base import Planner
@@ -93,6 +93,21 @@ def read_checkpoint_meta(folder: Path) -> dict[str, Any]:
     return meta
 
 
+def read_weights(path: Path, map_location: str | torch.device = "cpu") -> Any:
+    """``torch.load`` of a checkpoint file (weights only), or one clear error when the file
+    is empty, truncated or not a torch checkpoint at all."""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except OSError:
+        raise
+    except Exception as err:  # a corrupt pickle can fail in any way; none is a bug here
+        what = str(err).strip().splitlines()[0][:120] if str(err).strip() else type(err).__name__
+        raise CorruptCheckpointError(
+            f"{path}: not a readable torch checkpoint (empty, truncated or corrupt: {what}); "
+            "re-run 'drift train' (with --resume if its last.pt is intact)"
+        ) from None
+
+
 def planner_from_checkpoint(
     folder: Path, map_location: str | torch.device = "cpu"
 ) -> tuple[Planner, dict[str, Any]]:
@@ -110,8 +125,8 @@ def planner_from_checkpoint(
         planner = planner_class(name).from_config(meta["model_config"], stats)  # type: ignore[attr-defined]
     except (KeyError, TypeError, ValueError) as err:
         raise CheckpointError(f"{folder}: config.json does not describe a model ({err})") from err
+    state = read_weights(weights, map_location)
     try:
-        state = torch.load(weights, map_location=map_location, weights_only=True)
         planner.load_state_dict(state)
     except (RuntimeError, OSError) as err:
         raise CheckpointError(

@@ -31,3 +31,40 @@ def test_eval_of_an_empty_split_is_one_line_not_a_bug(tmp_path: Path, tiny_datas
     assert result.exit_code == ExitCode.MISSING_DATA, result.output
     line = result.stderr.strip().splitlines()[-1]
     assert "challenge: the challenge split holds no samples; loosen the criteria" in line
+
+
+def test_a_corrupt_checkpoint_is_one_line_with_the_bad_format_code(
+    tmp_path: Path, tiny_dataset: Path
+) -> None:
+    """model.pt (eval) and last.pt (train --resume) that are empty, truncated or random
+    bytes: exit 4 and a line naming the file, never an internal error (issue 15)."""
+    import dataclasses
+    import os
+    from pathlib import Path as P
+
+    import yaml
+
+    from drift.cli import app
+    from drift.train import train, train_config
+
+    root = P(__file__).resolve().parents[2]
+    cfg = train_config(yaml.safe_load((root / "params.yaml").read_text())["train"], "quick")
+    tiny = {"ssp": {"hidden": 16, "layers": 2, "max_nodes": 64, "env_dim": 32}}
+    cfg = dataclasses.replace(
+        cfg, max_steps=1, batch_size=8, val_samples=8, model={**cfg.model, **tiny}
+    )
+    run = tmp_path / "run"
+    train(tiny_dataset, run, "bc", None, cfg)
+    good = {n: (run / n).read_bytes() for n in ("model.pt", "last.pt")}
+    for damage in (b"", good["model.pt"][: len(good["model.pt"]) // 2], os.urandom(3000)):
+        for name, argv in (
+            ("model.pt", ["eval", str(run), str(tiny_dataset), "--out", str(tmp_path / "m.json")]),
+            ("last.pt", ["train", str(tiny_dataset), "--out", str(run), "--model", "bc",
+                         "--resume", "--max-steps", "2"]),
+        ):  # fmt: skip
+            (run / name).write_bytes(damage)
+            result = CliRunner().invoke(app, argv)
+            (run / name).write_bytes(good[name])
+            assert result.exit_code == ExitCode.BAD_FORMAT, (name, result.output)
+            line = result.stderr.strip().splitlines()[-1]
+            assert line.startswith(f"error: {run / name}: not a readable torch checkpoint"), line
