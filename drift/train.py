@@ -34,7 +34,7 @@ from drift import metrics as M
 from drift.data import DataConfig, ShardDataset, batch_to, collate, load_stats, seed_worker
 from drift.errors import CheckpointError, DataError
 from drift.losses import LossWeights
-from drift.models.registry import build_planner, read_weights, save_checkpoint
+from drift.models.registry import build_planner, read_weights, save_checkpoint, write_weights
 
 if TYPE_CHECKING:
     from drift.models.base import Planner
@@ -364,10 +364,7 @@ def _train(
         if not main:
             return
         save_checkpoint(out, ema.model, {**meta, "step": step}, stats)
-        from pipeline.atomic import atomic_path
-
-        with atomic_path(last) as tmp:
-            torch.save(_state(planner, ema, opt, step), tmp)
+        write_weights(_state(planner, ema, opt, step), last)
 
     with progress() as bar:
         task = bar.add_task(f"train {model}{'-' + ablate if ablate else ''}", total=total)

@@ -68,13 +68,12 @@ def save_checkpoint(
     folder: Path, planner: Planner, meta: dict[str, Any], stats: dict[str, Any]
 ) -> None:
     """Write ``model.pt`` + ``config.json`` + ``stats.json`` atomically into ``folder``."""
-    from pipeline.atomic import atomic_path, write_json
+    from pipeline.atomic import write_json
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in planner.state_dict().items()}
-    with atomic_path(folder / WEIGHTS_FILE) as tmp:
-        torch.save(state, tmp)
+    write_weights(state, folder / WEIGHTS_FILE)
     write_json(folder / CONFIG_FILE, {**meta, "model_config": planner.config()})
     write_json(folder / STATS_FILE, stats)
 
@@ -91,6 +90,16 @@ def read_checkpoint_meta(folder: Path) -> dict[str, Any]:
     except json.JSONDecodeError as err:
         raise CheckpointError(f"{path}: not valid JSON ({err}); re-run 'drift train'") from err
     return meta
+
+
+def write_weights(obj: Any, path: Path) -> None:
+    """``torch.save`` of ``obj`` to ``path``, atomically and byte-reproducibly: through a
+    file handle, so the archive's root folder is torch's fixed name and not the temp
+    file's (a random name there made every save differ)."""
+    from pipeline.atomic import atomic_path
+
+    with atomic_path(Path(path)) as tmp, open(tmp, "wb") as fh:
+        torch.save(obj, fh)
 
 
 def read_weights(path: Path, map_location: str | torch.device = "cpu") -> Any:
