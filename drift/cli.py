@@ -275,7 +275,47 @@ def plan_cmd(
     typer.echo(json.dumps({"out": str(out), "anchors": len(anchors)}))
 
 
+@handle_errors
+def train_all_cmd(
+    shards: Path = typer.Argument(..., help="Shards directory (as the train stage's)."),
+    runs: Path = typer.Option(Path("runs"), "--runs", help="Folder of the rows' run folders."),
+    row: list[str] = typer.Option(None, "--row", help="Only these rows (repeatable)."),
+    dvc_yaml: Path = typer.Option(Path("dvc.yaml"), "--dvc-yaml", help="Where the rows are."),
+    executor: str | None = typer.Option(
+        None, "--executor", help="local or ray (default: params.yaml executor.backend)."
+    ),
+    address: str | None = typer.Option(None, "--address", help="Ray cluster to join."),
+    params: Path = PARAMS_OPT,
+) -> None:
+    """Train every row of dvc.yaml's train stage, side by side on Ray (one task per row,
+    the preset's threads as its CPUs); then 'dvc commit train' and 'dvc repro'."""
+    from drift.params import check_preset, check_train_section
+    from drift.train import train_config
+    from drift.train_all import dvc_rows, pick, train_row
+    from pipeline.cliutil import info
+    from pipeline.executor import Task, executor_config, run_tasks
+
+    section = _section("train", params)
+    check_train_section(section)
+    cfg = train_config(section, check_preset(section, None))
+    rows = pick(dvc_rows(dvc_yaml), row)
+    cwd = str(Path.cwd())
+    tasks = [
+        Task(key, train_row, (str(shards), str(runs / key), argv, str(params), cwd),
+             cpus=float(max(cfg.threads, 1)), memory_gb=2.0)
+        for key, argv in rows.items()
+    ]  # fmt: skip
+
+    def done(task: Task, summary: dict[str, Any]) -> None:
+        info(f"{task.key}: {summary.get('steps')} steps, {summary.get('samples_per_s')} samples/s")
+
+    ex = executor_config(params if params.exists() else None, executor, address)
+    run_tasks(tasks, ex, description="train-all", on_result=done)
+    typer.echo(json.dumps({"rows": list(rows), "runs": str(runs)}))
+
+
 app.command("train")(train_cmd)
+app.command("train-all")(train_all_cmd)
 app.command("eval")(eval_cmd)
 app.command("plan")(plan_cmd)
 register_report(app)
