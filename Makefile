@@ -30,6 +30,10 @@ $(STAMP): pyproject.toml | $(PY)
 	$(MAKE) sysdeps
 	$(PIP) install --quiet torch==2.13.0
 	$(PIP) install --quiet -e '.[dev]'
+	# Ouster packet decoding (pipeline/io/packets.py). ouster-sdk 1.0.1's metadata pins
+	# rosbags==0.9.23 and click<8.1.8, which would downgrade the project's rosbags>=0.10;
+	# its packet decoding needs only numpy, so it is installed without its pins.
+	$(PIP) install --quiet --no-deps 'ouster-sdk==1.0.1'
 	touch $(STAMP)
 
 install: $(STAMP)

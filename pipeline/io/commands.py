@@ -71,6 +71,11 @@ def extract_cmd(
         help="Velodyne calibration YAML of a packet bag; default: velodyne-decoder's "
         "bundled one for the model.",
     ),
+    sensor_metadata: Path | None = typer.Option(
+        None,
+        "--sensor-metadata",
+        help="Ouster sensor metadata JSON of a packet bag; default: the bag's metadata topic.",
+    ),
     force: bool = typer.Option(False, "--force", help="Redo even if the output is up to date."),
     params: Path = typer.Option(DEFAULT_PARAMS, "--params", help="params.yaml to read."),
     executor: str | None = EXECUTOR_OPTION,
@@ -81,7 +86,8 @@ def extract_cmd(
     Prints one output folder per bag on stdout. Exit codes: 3 missing path, 4 not a
     bag / zero-byte / truncated / unknown serialization, 5 missing type definitions
     (use --msg-dir), 6 empty bag, or no PointCloud2 and no Velodyne packet topic.
-    Velodyne VelodyneScan packets are decoded with velodyne-decoder.
+    Velodyne VelodyneScan packets are decoded with velodyne-decoder, Ouster lidar packets
+    with ouster-sdk (metadata from the bag or --sensor-metadata).
     """
     all_params = load_params(params if params != DEFAULT_PARAMS or params.exists() else None)
     section = all_params.get("extract")
@@ -96,7 +102,12 @@ def extract_cmd(
     ex = executor_config(
         params if params != DEFAULT_PARAMS or params.exists() else None, executor, address
     )
-    options = {"force": force, "lidar_model": lidar_model, "calibration": calibration}
+    options = {
+        "force": force,
+        "lidar_model": lidar_model,
+        "calibration": calibration,
+        "sensor_metadata": sensor_metadata,
+    }
     tasks = [
         Task(str(bag), extract_bag, (bag, out, cfg), options, memory_gb=EXTRACT_MEMORY_GB)
         for bag in found

@@ -42,6 +42,7 @@ from pipeline.atomic import (
 from pipeline.errors import BagFormatError, InputNotFoundError, MissingDataError, MissingTypesError
 from pipeline.io import extracted
 from pipeline.io.motion import ODOM_COLUMNS, TfCollector, frame, odometry_row
+from pipeline.io.packets import OusterDecoder
 from pipeline.io.pointcloud2 import NS_PER_S, decode_msg
 from pipeline.io.readers import open_bag
 from pipeline.io.readers.types import KNOWN_ENCODINGS
@@ -283,6 +284,7 @@ def extract_bag(
     on_progress: Callable[[int, int], None] | None = None,
     lidar_model: str | None = None,
     calibration: Path | None = None,
+    sensor_metadata: Path | None = None,
 ) -> ExtractResult:
     """Extract one log into ``out_root/<bag_id>/``.
 
@@ -294,6 +296,7 @@ def extract_bag(
         on_progress: Called as ``(messages_done, messages_total)`` while streaming.
         lidar_model: Velodyne model of a packet bag (None: from the packets).
         calibration: Velodyne calibration YAML of a packet bag (None: the bundled one).
+        sensor_metadata: Ouster metadata JSON of a packet bag (None: the bag's topic).
 
     Raises:
         PipelineError: See the module docstring for the exit code of each case.
@@ -313,6 +316,9 @@ def extract_bag(
             cal_file = Path(calibration) if calibration is not None else None
             cal = sha256_file(cal_file) if cal_file is not None and cal_file.is_file() else None
             phash = params_hash({"config": phash, "lidar_model": lidar_model, "calibration": cal})
+        if sensor_metadata is not None and Path(sensor_metadata).is_file():
+            meta_sha = sha256_file(Path(sensor_metadata))
+            phash = params_hash({"config": phash, "sensor_metadata": meta_sha})
         old = out_dir / extracted.MANIFEST
         if not force and old.is_file():
             try:
@@ -341,11 +347,13 @@ def extract_bag(
         ]
         wanted += [n for n in tf_topics if n not in wanted]
         _check_encodings(reader, wanted)
-        decoder = None
+        decoder: VelodyneDecoder | OusterDecoder | None = None
         if lidar.kind == "velodyne":
             from pipeline.io.packets import VelodyneDecoder
 
             decoder = VelodyneDecoder(lidar_model, calibration)
+        elif lidar.kind == "ouster":
+            decoder = _ouster_decoder(reader, bag, sensor_metadata)
         with atomic_dir(out_dir) as tmp:
             manifest = _stream(reader, tmp, cfg, lidar, motion, wanted, on_progress, decoder)
             manifest.update(
@@ -374,6 +382,27 @@ def extract_bag(
         return ExtractResult(out_dir, False, manifest)
 
 
+def _ouster_decoder(reader: BagReader, bag: Path, sensor_metadata: Path | None) -> OusterDecoder:
+    """The Ouster decoder of ``bag``: metadata from ``--sensor-metadata`` or the bag."""
+    from pipeline.io.packets import ouster_topics
+
+    if sensor_metadata is not None:
+        if not Path(sensor_metadata).is_file():
+            raise InputNotFoundError(
+                f"{sensor_metadata}: --sensor-metadata file not found; pass the sensor's "
+                "metadata JSON"
+            )
+        return OusterDecoder(Path(sensor_metadata).read_text(), str(sensor_metadata))
+    _, topic = ouster_topics(reader.topics)
+    if topic is not None:
+        for msg in reader.messages([topic]):
+            return OusterDecoder(str(reader.deserialize(msg).data), f"{bag} {topic}")
+    raise MissingDataError(
+        f"{bag}: Ouster packets but no sensor metadata topic (std_msgs/String '.../metadata'); "
+        "pass the sensor's metadata JSON with --sensor-metadata FILE"
+    )
+
+
 def _stream(
     reader: BagReader,
     tmp: Path,
@@ -382,7 +411,7 @@ def _stream(
     motion: Choice,
     wanted: list[str],
     on_progress: Callable[[int, int], None] | None,
-    decoder: VelodyneDecoder | None = None,
+    decoder: VelodyneDecoder | OusterDecoder | None = None,
 ) -> dict[str, Any]:
     total = sum(reader.topics[n].msgcount for n in wanted)
     writer = _ScanWriter(tmp / extracted.SCANS, cfg.row_group_scans, cfg.zstd_level)
@@ -400,12 +429,20 @@ def _stream(
             try:
                 obj = reader.deserialize(msg)
                 if msg.topic == lidar.topic:
-                    if decoder is not None:
+                    if isinstance(decoder, OusterDecoder):
+                        got = decoder.decode(obj, msg.log_time_ns)
+                        if got is None:
+                            continue  # the frame is not complete yet
+                        stamp, cloud = got
+                        frame_id = decoder.frame_id
+                    elif decoder is not None:
                         stamp, cloud = decoder.decode(obj)
+                        frame_id = frame(obj.header.frame_id)
                     else:
                         cloud = decode_msg(obj, where=f"{reader.path} {msg.topic}")
                         stamp = int(obj.header.stamp.sec) * NS_PER_S + int(obj.header.stamp.nanosec)
-                    writer.add(stamp, msg.log_time_ns, frame(obj.header.frame_id), cloud)
+                        frame_id = frame(obj.header.frame_id)
+                    writer.add(stamp, msg.log_time_ns, frame_id, cloud)
                     counters.points_kept += cloud.n_points
                     counters.dropped_nonfinite += cloud.n_nonfinite
                     counters.dropped_zero += cloud.n_zero

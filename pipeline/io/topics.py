@@ -34,7 +34,7 @@ class Choice:
     """A chosen topic, why it was chosen, and the other candidates."""
 
     topic: str | None
-    kind: str  # "pointcloud2", "velodyne" (packets), "odometry", "tf" or "none"
+    kind: str  # "pointcloud2", "velodyne"/"ouster" (packets), "odometry", "tf" or "none"
     reason: str
     alternatives: list[str] = field(default_factory=list)
 
@@ -72,7 +72,7 @@ def choose_lidar(
     Raises:
         MissingDataError: No PointCloud2 topic, or ``override`` is absent / not a PointCloud2.
     """
-    from pipeline.io.packets import VELODYNE_SCAN, packet_refusal
+    from pipeline.io.packets import OUSTER_PACKETS, VELODYNE_SCAN, ouster_topics, packet_refusal
 
     clouds = [t for t in topics.values() if t.msgtype == POINTCLOUD2]
     flags = " or ".join(f"--lidar-topic {t.name}" for t in clouds)
@@ -80,6 +80,8 @@ def choose_lidar(
         t = topics.get(override)
         if t is not None and t.msgtype == VELODYNE_SCAN:
             return Choice(override, "velodyne", "set by --lidar-topic / params (packets)")
+        if t is not None and t.msgtype in OUSTER_PACKETS:
+            return Choice(override, "ouster", "set by --lidar-topic / params (packets)")
         refusal = packet_refusal(t.msgtype, override, where) if t is not None else None
         if refusal is not None:
             raise refusal
@@ -100,6 +102,14 @@ def choose_lidar(
                 "velodyne",
                 "no PointCloud2 topic; Velodyne packets, decoded with velodyne-decoder",
                 [f"--lidar-topic {t.name}" for t in scans[1:]],
+            )
+        ouster, _ = ouster_topics(topics)
+        if ouster:
+            return Choice(
+                ouster[0],
+                "ouster",
+                "no PointCloud2 topic; Ouster lidar packets, decoded with ouster-sdk",
+                [f"--lidar-topic {t}" for t in ouster[1:]],
             )
         lidar_first = sorted(
             topics.values(),

@@ -1,4 +1,4 @@
-"""Packet-only LiDAR bags (issue 13): Velodyne scans decoded, other makers named."""
+"""Packet-only LiDAR bags (issue 13): Velodyne and Ouster decoded, other makers named."""
 
 from __future__ import annotations
 
@@ -75,12 +75,75 @@ def test_the_manifest_says_what_was_decoded_and_how(nebula: Path) -> None:
     assert decoded["decoder"].startswith("velodyne-decoder ")
 
 
-def test_ouster_packets_are_refused_with_the_decoder_to_use(tmp_path: Path) -> None:
-    result = CliRunner().invoke(app, ["extract", str(OUSTER), "--out", str(tmp_path / "ex")])
-    assert result.exit_code == ExitCode.MISSING_DATA
-    line = result.stderr.strip().splitlines()[-1]
-    assert "/os_node0/lidar_packets holds Ouster packets (ouster_ros/msg/PacketMsg)" in line
-    assert "ouster-sdk" in line and "Traceback" not in result.output
+@pytest.fixture(scope="module")
+def ouster(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("ouster")
+    result = CliRunner().invoke(app, ["extract", str(OUSTER), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    (folder,) = [p for p in out.iterdir() if p.is_dir()]
+    return folder
+
+
+def test_ouster_packets_decode_to_scans_of_512_columns(ouster: Path) -> None:
+    """32 lidar packets of 16 columns and the bag's metadata topic: one whole 512 x 128
+    frame (512x10 mode), with rings, per-point time over one 0.1 s revolution, and points
+    all round the sensor."""
+    decoded = json.loads((ouster / "manifest.json").read_text())["lidar"]["decoded"]
+    assert decoded["columns_per_frame"] == 512 and decoded["pixels_per_column"] == 128
+    assert decoded["lidar_mode"] == "512x10" and decoded["decoder"].startswith("ouster-sdk ")
+    assert decoded["metadata_from"].endswith("/os_node0/metadata")
+    assert decoded["frames"] == 1 and decoded["incomplete_frames"] == 0
+    scans = pq.read_table(ouster / "scans.parquet")
+    assert scans.num_rows == 1
+    row = scans.to_pylist()[0]
+    xyz = np.stack([row["x"], row["y"], row["z"]], axis=1)
+    ring, t = np.asarray(row["ring"]), np.asarray(row["t_offset"])
+    assert 20_000 < len(xyz) <= 512 * 128 and np.isfinite(xyz).all()
+    assert ring.min() >= 0 and ring.max() == 127
+    assert t.min() == 0.0 and 0.09 < t.max() <= 0.1
+    # one revolution: returns in most of the 512 azimuth columns (457 here; one packet
+    # holds 16 columns, so a partial frame would cover far fewer)
+    az = np.floor((np.arctan2(xyz[:, 1], xyz[:, 0]) + np.pi) / (2 * np.pi) * 512).astype(int)
+    assert len(np.unique(az)) > 0.8 * 512
+    assert row["frame_id"] == "os_sensor"
+
+
+def test_ouster_metadata_from_a_file_gives_the_same_scan(ouster: Path, tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([OUSTER]) as reader:
+        conn = [c for c in reader.connections if c.topic == "/os_node0/metadata"]
+        _, _, raw = next(reader.messages(connections=conn))
+        meta = reader.deserialize(raw, conn[0].msgtype).data
+    (tmp_path / "meta.json").write_text(meta)
+    args = ["extract", str(OUSTER), "--out", str(tmp_path / "ex")]
+    result = CliRunner().invoke(app, [*args, "--sensor-metadata", str(tmp_path / "meta.json")])
+    assert result.exit_code == 0, result.output
+    a = pq.read_table(ouster / "scans.parquet")
+    b = pq.read_table(tmp_path / "ex" / ouster.name / "scans.parquet")
+    assert a.equals(b)
+    (tmp_path / "bad.json").write_text("{}")
+    result = CliRunner().invoke(
+        app, [*args, "--force", "--sensor-metadata", str(tmp_path / "bad.json")]
+    )
+    assert result.exit_code == ExitCode.BAD_FORMAT, result.output
+    assert (
+        result.stderr.strip()
+        .splitlines()[-1]
+        .startswith(f"error: {tmp_path / 'bad.json'}: not Ouster sensor metadata")
+    )
+
+
+def test_other_makers_packets_are_refused_with_the_decoder_to_use() -> None:
+    from pathlib import Path
+
+    from pipeline.io.packets import packet_refusal
+
+    err = packet_refusal("pandar_msgs/msg/PandarScan", "/hesai/pandar_packets", Path("x.bag"))
+    assert err is not None and err.code == ExitCode.MISSING_DATA
+    assert "/hesai/pandar_packets holds Hesai packets" in str(err)
+    assert "HesaiLidar_ROS_2.0" in str(err)
+    assert packet_refusal("sensor_msgs/msg/PointCloud2", "/points", Path("x.bag")) is None
 
 
 def test_an_unknown_lidar_model_is_a_usage_error(tmp_path: Path) -> None:
