@@ -29,6 +29,13 @@ def register_cmd(
         help="Folder of <source stem>.truth.parquet files; adds ATE figures to the report.",
     ),
     no_icp: bool = typer.Option(False, "--no-icp", help="Odometry only (skip ICP refinement)."),
+    odometry: str = typer.Option(
+        "wheel",
+        "--odometry",
+        help="wheel: each scan's guess from the log's odometry/TF; lidar: from KISS-ICP on "
+        "the scans, for logs without odometry (written as lidar_odom.parquet for map and "
+        "label).",
+    ),
     summary: Path | None = typer.Option(
         None, "--summary", help="Where to write the summary JSON (default OUT/summary.json)."
     ),
@@ -51,10 +58,10 @@ def register_cmd(
         )
     folders = extract_folders(extract_root)
     for folder in folders:  # refuse before anything is written
-        check_usable(folder)
+        check_usable(folder, odometry)
     tasks = [
-        Task(folder.bag_id, register_bag, (folder, out, cfg, ground_truth), {"force": force},
-             cpus=1, memory_gb=REGISTER_MEMORY_GB)
+        Task(folder.bag_id, register_bag, (folder, out, cfg, ground_truth),
+             {"force": force, "odometry": odometry}, cpus=1, memory_gb=REGISTER_MEMORY_GB)
         for folder in folders
     ]  # fmt: skip
 

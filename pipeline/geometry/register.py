@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.atomic import atomic_dir, params_hash, sha256_file, write_json
 from pipeline.cliutil import progress
 from pipeline.config import as_dict
-from pipeline.errors import MissingDataError
+from pipeline.errors import MissingDataError, UsageError
 from pipeline.geometry.deskew import Deskewer
 from pipeline.geometry.leveling import leveling_transform
 from pipeline.geometry.poses import (
@@ -40,7 +40,7 @@ from pipeline.geometry.transforms import (
     static_transform,
     transform_points,
 )
-from pipeline.io.extracted import MANIFEST
+from pipeline.io.extracted import LIDAR_ODOM, MANIFEST
 
 if TYPE_CHECKING:
     from pipeline.io.extracted import ExtractFolder
@@ -51,6 +51,10 @@ SUMMARY = "summary.json"
 # wall/CPU timings: returned and put in summary.json, never written to the data file report.json
 TIMING_KEYS = ("seconds", "scans_per_s", "cpu_seconds", "scans_per_cpu_s")
 STAGE_VERSION = "1"
+
+
+#: where each scan's guess comes from: the log's odometry, or KISS-ICP on the scans
+ODOMETRY = ("wheel", "lidar")
 
 
 @dataclass(frozen=True)
@@ -161,9 +165,13 @@ def input_fingerprint(
     return fp
 
 
-def check_usable(folder: ExtractFolder) -> np.ndarray:
-    """Refuse folders without motion or points; return the per-scan point counts."""
-    folder.require_odometry()
+def check_usable(folder: ExtractFolder, odometry: str = "wheel") -> np.ndarray:
+    """Refuse folders without motion (unless ``odometry`` is ``lidar``) or points; return
+    the per-scan point counts."""
+    if odometry not in ODOMETRY:
+        raise UsageError(f"--odometry {odometry}: expected one of {', '.join(ODOMETRY)}")
+    if odometry == "wheel":
+        folder.require_odometry()
     n_points = folder.scan_n_points
     if n_points.shape[0] == 0 or not (n_points > 0).any():
         raise MissingDataError(
@@ -179,8 +187,14 @@ def register_bag(
     cfg: RegisterConfig,
     truth_dir: Path | None = None,
     force: bool = False,
+    odometry: str = "wheel",
 ) -> tuple[dict[str, Any], bool]:
     """Register one extract folder into ``out_root/<bag_id>/``.
+
+    ``odometry`` ``wheel`` (the default) takes each scan's guess from the extract's
+    odometry; ``lidar`` from KISS-ICP run over the scans (:mod:`.lidar_odometry`), which
+    is then also written as ``lidar_odom.parquet`` for the later stages, and the local
+    ICP refinement is skipped (KISS-ICP already registers every scan to its local map).
 
     Returns:
         The bag's report and whether it was (re)computed (False: skipped, unchanged).
@@ -188,9 +202,11 @@ def register_bag(
     Raises:
         MissingDataError: no motion source, all scans empty, or no LiDAR extrinsic.
     """
-    n_points = check_usable(folder)
+    n_points = check_usable(folder, odometry)
     truth_path = find_truth(truth_dir, str(folder.manifest.get("source", "")))
     fingerprint = input_fingerprint(folder, cfg, truth_path)
+    if odometry != "wheel":
+        fingerprint["odometry"] = odometry
     out_dir = Path(out_root) / folder.bag_id
     if (
         not force
@@ -201,11 +217,20 @@ def register_bag(
 
     started, cpu_started = time.perf_counter(), time.process_time()
     stamps = folder.scan_stamps
-    odom = folder.odom()
+    tf_static = folder.tf_static()
+    lidar_track = None
+    if odometry == "lidar":
+        lidar_track = _lidar_odometry(folder, cfg, tf_static)
+        odom = lidar_track.table()
+    else:
+        odom = folder.odom()
     o_pos = np.stack([odom["x"], odom["y"], odom["z"]], axis=1)
     o_q = np.stack([odom["qx"], odom["qy"], odom["qz"], odom["qw"]], axis=1)
     interp = interpolate_poses(odom["stamp_ns"], o_pos, o_q, stamps)
-    gap = ~interp.inside | (interp.gap_s > cfg.max_odom_gap_s)
+    max_gap_s = cfg.max_odom_gap_s
+    if lidar_track is not None and len(stamps) > 1:  # one pose per scan: a scan period apart
+        max_gap_s = 2.5 * float(np.median(np.diff(stamps))) * 1e-9
+    gap = ~interp.inside | (interp.gap_s > max_gap_s)
 
     n = stamps.shape[0]
     ref_pos = np.full((n, 3), np.nan)
@@ -214,8 +239,8 @@ def register_bag(
     rmse = np.full(n, np.nan, dtype=np.float32)
     source = np.empty(n, dtype=object)
     extrinsics: dict[str, np.ndarray] = {}
-    tf_static = folder.tf_static()
-    icp = LocalMapIcp(cfg.icp_config(), seed=cfg.seed) if cfg.icp else None
+    use_icp = cfg.icp and lidar_track is None
+    icp = LocalMapIcp(cfg.icp_config(), seed=cfg.seed) if use_icp else None
     vmap = VoxelMap(cfg.map_voxel_m)
     deskewer = Deskewer.from_odom(odom) if cfg.deskew else None
     prev_odom: np.ndarray | None = None
@@ -244,9 +269,13 @@ def register_bag(
             else:
                 frame = (cfg.lidar_frame or scan.frame_id).lstrip("/")
                 if frame not in extrinsics:
-                    extrinsics[frame] = static_transform(
-                        tf_static, cfg.base_frame, frame, str(folder.path / "tf_static.json")
-                    )
+                    if lidar_track is not None:  # no link: the LiDAR frame is the base
+                        t_bl = _extrinsic_or_none(tf_static, cfg.base_frame, frame)
+                        extrinsics[frame] = t_bl if t_bl is not None else np.eye(4)
+                    else:
+                        extrinsics[frame] = static_transform(
+                            tf_static, cfg.base_frame, frame, str(folder.path / "tf_static.json")
+                        )
                 t_base_lidar = extrinsics[frame]
                 source[i] = SOURCE_ODOM
                 xyz = scan.xyz
@@ -265,7 +294,7 @@ def register_bag(
             ref_pos[i], ref_q[i] = se3_parts(pose)
             prev_odom, prev_ref = t_odom, pose
     level_t = np.eye(4)
-    if cfg.icp and cfg.level:
+    if (cfg.icp or lidar_track is not None) and cfg.level:
         finite = np.isfinite(ref_pos).all(axis=1)
         level_t = leveling_transform(ref_pos[finite], cfg.level_min_extent_m)
         lev = se3_compose(level_t, se3(ref_pos[finite], ref_q[finite]))
@@ -312,6 +341,7 @@ def register_bag(
         # T_base_lidar per LiDAR frame, so later stages move scans exactly as here
         "extrinsics": {k: v.tolist() for k, v in extrinsics.items()},
         "base_frame": cfg.base_frame,
+        **({"odometry": lidar_track.record} if lidar_track is not None else {}),
         "seconds": round(elapsed, 3),
         "scans_per_s": round(n / elapsed, 2) if elapsed > 0 else None,
         # CPU time of this process (all threads): the figure that does not depend on load
@@ -329,9 +359,33 @@ def register_bag(
         )
     with atomic_dir(out_dir) as tmp:
         write_poses(tmp / "poses.parquet", track)
+        if lidar_track is not None:
+            from pipeline.io.extract import write_odom_columns
+
+            write_odom_columns(tmp / LIDAR_ODOM, odom, "odom", cfg.base_frame)
         write_pcd(str(tmp / MAP_PCD), transform_points(level_t, vmap.points()))
         write_json(tmp / REPORT, {k: v for k, v in report.items() if k not in TIMING_KEYS})
     return report, True
+
+
+def _extrinsic_or_none(tf_static: Any, base: str, frame: str) -> np.ndarray | None:
+    try:
+        return static_transform(tf_static, base, frame, "tf_static")
+    except MissingDataError:
+        return None
+
+
+def _lidar_odometry(folder: ExtractFolder, cfg: RegisterConfig, tf_static: Any) -> Any:
+    from pipeline.geometry.lidar_odometry import kiss_icp_track
+
+    def extrinsic(frame: str) -> np.ndarray | None:
+        return _extrinsic_or_none(tf_static, cfg.base_frame, (cfg.lidar_frame or frame).lstrip("/"))
+
+    with progress() as bar:
+        task = bar.add_task(f"lidar odometry {folder.bag_id}", total=len(folder.scan_stamps))
+        return kiss_icp_track(
+            folder, extrinsic, min_range_m=cfg.min_range_m, on_scan=lambda: bar.advance(task)
+        )
 
 
 def _nanmedian(v: np.ndarray) -> float | None:

@@ -132,7 +132,7 @@ def _register_outputs(folder: ExtractFolder, register_root: Path) -> tuple[Path,
 
 def check_inputs(folder: ExtractFolder, register_root: Path) -> None:
     """Refuse unusable folders before anything is written."""
-    check_usable(folder)
+    check_usable(folder.with_lidar_odometry(Path(register_root) / folder.bag_id))
     _register_outputs(folder, register_root)
 
 
@@ -154,6 +154,8 @@ def build_map(
             around the robot.
         InputNotFoundError: the bag was not registered.
     """
+    # a bag registered with --odometry lidar reads that odometry (for the de-skew)
+    folder = folder.with_lidar_odometry(Path(register_root) / folder.bag_id)
     check_usable(folder)
     reg_dir, reg_report = _register_outputs(folder, register_root)
     truth_path = find_truth_grid(truth_dir, str(folder.manifest.get("source", "")))

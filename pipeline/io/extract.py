@@ -550,6 +550,11 @@ def _write_odom_rows(
     return len(rows)
 
 
+def write_odom_columns(path: Path, cols: dict[str, np.ndarray], parent: str, child: str) -> None:
+    """An odometry table (the ``odom`` schema) from columns of equal length."""
+    _write_odom_cols(path, cols, parent, child)
+
+
 def _write_odom_cols(path: Path, cols: dict[str, np.ndarray], parent: str, child: str) -> None:
     n = int(cols["stamp_ns"].shape[0])
     write_table(path, _odom_table(cols, [parent] * n, [child] * n))

@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 MANIFEST = "manifest.json"
 SCANS = "scans.parquet"
 ODOM = "odom.parquet"
+#: the odometry `drift-data register --odometry lidar` writes into its bag folder
+LIDAR_ODOM = "lidar_odom.parquet"
 TF_STATIC = "tf_static.json"
 
 
@@ -69,6 +71,9 @@ class ExtractFolder:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        #: the odometry table read by :meth:`odom` (the extract's own, unless
+        #: :meth:`with_lidar_odometry` points it at register's LiDAR odometry)
+        self.odom_path = self.path / ODOM
         if not (self.path / MANIFEST).is_file():
             raise InputNotFoundError(
                 f"{self.path}: not an extract folder (no {MANIFEST}); "
@@ -86,7 +91,17 @@ class ExtractFolder:
 
     @property
     def has_odometry(self) -> bool:
-        return (self.path / ODOM).is_file()
+        return self.odom_path.is_file()
+
+    def with_lidar_odometry(self, register_dir: Path) -> ExtractFolder:
+        """This folder reading ``register_dir``'s LiDAR odometry (``register --odometry
+        lidar``) as its odometry, when register wrote one; else this folder itself."""
+        lidar = Path(register_dir) / LIDAR_ODOM
+        if not lidar.is_file():
+            return self
+        view = ExtractFolder(self.path)
+        view.odom_path = lidar
+        return view
 
     def require_odometry(self) -> None:
         if not self.has_odometry:
@@ -157,7 +172,7 @@ class ExtractFolder:
     def odom(self) -> dict[str, np.ndarray]:
         """Odometry columns as numpy arrays, sorted by stamp."""
         self.require_odometry()
-        path = self.path / ODOM
+        path = self.odom_path
         pf = pq.ParquetFile(path)
         check_version("odom", pf.schema_arrow.metadata, str(path))
         t = pf.read()

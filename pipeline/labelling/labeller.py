@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 from pipeline.atomic import params_hash, sha256_file, write_table
 from pipeline.errors import MissingDataError
 from pipeline.grids.occupancy_map import OccupancyMap
-from pipeline.io.extracted import ODOM, SCANS, TF_STATIC
+from pipeline.io.extracted import LIDAR_ODOM, ODOM, SCANS, TF_STATIC
 from pipeline.labelling.anchors import select_anchors
 from pipeline.labelling.inputs import POSES, load_poses
 from pipeline.labelling.planner import MapContext, plan_labels, to_local
@@ -96,6 +96,9 @@ def inputs_hash(
     ):
         h.update(path.name.encode())
         h.update(sha256_file(path).encode() if path.is_file() else b"-")
+    lidar_odom = register_dir / LIDAR_ODOM  # only bags registered with --odometry lidar
+    if lidar_odom.is_file():
+        h.update(lidar_odom.name.encode() + sha256_file(lidar_odom).encode())
     return h.hexdigest()[:16]
 
 
@@ -149,6 +152,7 @@ def label_bag(
     """
     t0 = time.perf_counter()
     where = str(folder.path)
+    folder = folder.with_lidar_odometry(register_dir)  # register --odometry lidar
     folder.require_odometry()
     odom = folder.odom()
     stamps = folder.scan_stamps
