@@ -73,6 +73,17 @@ def sweep_stale(folder: Path) -> list[Path]:
     return removed
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: the process's umask, read once: temp files and folders are created 0600/0700 by
+#: tempfile, and an output must get the permissions a plain open() would give it
+_UMASK = _umask()
+
+
 @contextlib.contextmanager
 def atomic_path(target: Path) -> Iterator[Path]:
     """Yield a temp path beside ``target``; on success fsync it and rename it over ``target``.
@@ -87,6 +98,7 @@ def atomic_path(target: Path) -> Iterator[Path]:
     )
     os.close(fd)
     tmp = Path(tmp_name)
+    tmp.chmod(0o666 & ~_UMASK)
     try:
         yield tmp
         with tmp.open("rb+") as fh:
@@ -129,6 +141,7 @@ def atomic_dir(target: Path) -> Iterator[Path]:
     tmp = Path(
         tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
     )
+    tmp.chmod(0o777 & ~_UMASK)
     try:
         yield tmp
         if target.exists():

@@ -49,3 +49,18 @@ def test_atomic_dir_sweeps_too_and_leaves_no_temp(tmp_path: Path) -> None:
         (tmp / "f").write_text("2")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]
     assert (tmp_path / "bag" / "f").read_text() == "2"
+
+
+def test_outputs_get_the_umask_permissions_not_the_temp_files(tmp_path: Path) -> None:
+    """tempfile makes 0600 files and 0700 folders; what lands under an output name has
+    the mode a plain open()/mkdir() would give under the process's umask (issue 15)."""
+    import os
+    import stat
+
+    from pipeline.atomic import _UMASK, atomic_dir, write_text
+
+    write_text(tmp_path / "a.json", "{}\n")
+    with atomic_dir(tmp_path / "out") as tmp:
+        (tmp / "inner.txt").write_text("x")
+    assert stat.S_IMODE(os.stat(tmp_path / "a.json").st_mode) == 0o666 & ~_UMASK
+    assert stat.S_IMODE(os.stat(tmp_path / "out").st_mode) == 0o777 & ~_UMASK
