@@ -97,6 +97,13 @@ def _sampler_config(
     )
     if sampler == Sampler.ddpm and steps is None:
         cfg.steps = None
+    if cfg.sampler == "ddpm" and steps is not None:
+        from pipeline.cliutil import warn
+
+        # DDPM visits every one of the model's T steps; only DDIM skips
+        warn(f"--steps {steps} is ignored with the ddpm sampler (it runs all T steps); use "
+             "--sampler ddim to sample in fewer steps")  # fmt: skip
+        cfg.steps = None
     from drift.params import check_sampler
 
     check_sampler(cfg, str(getattr(sec, "where", name)))
@@ -189,7 +196,9 @@ def eval_cmd(
     sampler: Sampler | None = typer.Option(
         None, "--sampler", help="ddim or ddpm (default: eval.sampler)."
     ),
-    steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
+    steps: int | None = typer.Option(
+        None, "--steps", min=1, help="Sampler steps (DDIM; ddpm runs all T and ignores it)."
+    ),
     seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
     device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
     shuffle_scenes: bool = typer.Option(
@@ -241,7 +250,9 @@ def plan_cmd(
     sampler: Sampler | None = typer.Option(
         None, "--sampler", help="ddim or ddpm (default: plan.sampler)."
     ),
-    steps: int | None = typer.Option(None, "--steps", min=1, help="Sampler steps (DDIM)."),
+    steps: int | None = typer.Option(
+        None, "--steps", min=1, help="Sampler steps (DDIM; ddpm runs all T and ignores it)."
+    ),
     seed: int | None = typer.Option(None, "--seed", help="Sampler seed."),
     device: Device | None = typer.Option(None, "--device", help="cpu, cuda or auto."),
     refine: bool = typer.Option(

@@ -127,8 +127,12 @@ def label_cmd(
         " shard.voxel_m and the metrics obstacle band (default: params.yaml).",
     ),
     seed: int | None = typer.Option(None, "--seed", help="Override label.seed."),
-    goals_per_anchor: int | None = typer.Option(None, "--goals-per-anchor"),
-    lidar_hz: float | None = typer.Option(None, "--lidar-hz"),
+    goals_per_anchor: int | None = typer.Option(
+        None, "--goals-per-anchor", help="Override label.goals_per_anchor (samples per anchor)."
+    ),
+    lidar_hz: float | None = typer.Option(
+        None, "--lidar-hz", help="Override label.lidar_hz (anchors per second of log)."
+    ),
     split_by: str | None = typer.Option(None, "--split-by", help="block or bag."),
     report: Path | None = typer.Option(
         None, "--report", help="Where to write the report (default: OUT/report.json)."
