@@ -13,10 +13,12 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    ProgressColumn,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.text import Text
 
 from pipeline.errors import ExitCode, IncompatibleError, PipelineError
 
@@ -29,14 +31,69 @@ F = TypeVar("F", bound="Callable[..., Any]")
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
+#: without a terminal (dvc repro's log, CI), a progress line at most this often per task
+LOG_EVERY_S = 10.0
+
+
+class _LossColumn(ProgressColumn):
+    """The task's ``loss`` field (training), blank for tasks without one."""
+
+    def render(self, task: Any) -> Text:
+        loss = task.fields.get("loss")
+        return Text(f"loss {loss:.4g}" if isinstance(loss, float) else "")
+
+
+class _Progress(Progress):
+    """A rich progress bar that, when stderr is not a terminal, prints a plain line per
+    task every :data:`LOG_EVERY_S` seconds and when it completes (rich itself shows
+    nothing there until the end). A task's ``loss`` field, when set, is shown too."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._logged: dict[Any, float] = {}
+        self._log = not self.disable and not self.console.is_terminal
+
+    def update(self, task_id: Any, *args: Any, **kwargs: Any) -> None:
+        super().update(task_id, *args, **kwargs)
+        self._maybe_log(task_id)
+
+    def advance(self, task_id: Any, advance: float = 1) -> None:
+        super().advance(task_id, advance)
+        self._maybe_log(task_id)
+
+    def _maybe_log(self, task_id: Any) -> None:
+        if not self._log:
+            return
+        import time
+
+        task = next((t for t in self.tasks if t.id == task_id), None)
+        if task is None:
+            return
+        now = time.monotonic()
+        done = task.total is not None and task.completed >= task.total
+        if self._logged.get(task_id) == -1.0:
+            return  # its completion was logged
+        if not done and now - self._logged.get(task_id, now - LOG_EVERY_S) < LOG_EVERY_S:
+            return
+        self._logged[task_id] = -1.0 if done else now
+        of = f"/{task.total:g}" if task.total is not None else ""
+        loss = task.fields.get("loss")
+        extra = f", loss {loss:.4g}" if isinstance(loss, float) else ""
+        line = f"{task.description}: {task.completed:g}{of}{extra} ({task.elapsed or 0:.0f} s)"
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
 def progress() -> Progress:
-    """A rich progress bar on stderr (silent when stderr is not a terminal and CI is set)."""
-    return Progress(
+    """A rich progress bar on stderr (silent with DRIFT_NO_PROGRESS; plain lines every
+    few seconds when stderr is not a terminal)."""
+    return _Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
+        _LossColumn(),
         console=err_console,
         transient=True,
         disable=bool(os.environ.get("DRIFT_NO_PROGRESS")),

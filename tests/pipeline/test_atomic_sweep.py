@@ -12,6 +12,8 @@ from pipeline.atomic import atomic_dir, sweep_stale, write_text
 if TYPE_CHECKING:
     from pathlib import Path
 
+    import pytest
+
 
 def _dead_pid() -> int:
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
@@ -64,3 +66,23 @@ def test_outputs_get_the_umask_permissions_not_the_temp_files(tmp_path: Path) ->
         (tmp / "inner.txt").write_text("x")
     assert stat.S_IMODE(os.stat(tmp_path / "a.json").st_mode) == 0o666 & ~_UMASK
     assert stat.S_IMODE(os.stat(tmp_path / "out").st_mode) == 0o777 & ~_UMASK
+
+
+def test_progress_prints_plain_lines_without_a_terminal(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """In a log (dvc repro, CI) rich shows nothing until the end; the progress bar then
+    prints a line per task every few seconds and at completion, with the loss when the
+    task carries one (issue 15)."""
+    import pipeline.cliutil as cu
+
+    monkeypatch.delenv("DRIFT_NO_PROGRESS", raising=False)
+    monkeypatch.setattr(cu, "LOG_EVERY_S", 3600.0)
+    with cu.progress() as bar:
+        t = bar.add_task("train drift", total=3, loss=None)
+        for i in range(3):
+            bar.update(t, completed=i + 1, loss=0.5 / (i + 1))
+    lines = capsys.readouterr().err.strip().splitlines()
+    # the first update, then (within the hour) only the completion
+    assert lines[0].startswith("train drift: 1/3, loss 0.5 (")
+    assert lines[-1].startswith("train drift: 3/3, loss 0.1667 (") and len(lines) == 2
