@@ -174,6 +174,34 @@ def _child(log: str, out: str, conn: Any) -> None:
     conn.send(result)
 
 
+def _write(
+    out: Path,
+    done: int,
+    args: argparse.Namespace,
+    t0: float,
+    counts: dict[str, Counter[str]],
+    failures: list[dict[str, Any]],
+    *,
+    partial: bool,
+) -> dict[str, Any]:
+    """The results so far, written to ``out`` (every 500 mutations and at the end)."""
+    result = {
+        "mutations": done,
+        "mutations_asked": args.mutations,
+        "partial": partial,
+        "seed": args.seed,
+        "seconds": round(time.perf_counter() - t0, 1),
+        "limits": {"seconds": LIMIT_S, "rss_growth_mb": "2 x log size + 200"},
+        "totals": dict(counts["_all"]),
+        "failed": sum(counts["_all"][s] for s in ("traceback", "hang", "memory", "crash")),
+        "per_seed_and_kind": {k: dict(v) for k, v in sorted(counts.items()) if k != "_all"},
+        "failures": failures,
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--mutations", type=int, default=10_000)
@@ -219,23 +247,12 @@ def main() -> None:
             failures.append({"seed": name, "mutation": what, **res})
         if (i + 1) % 500 == 0:
             print(f"{i + 1} mutations, {dict(counts['_all'])}", flush=True)
+            _write(args.out, i + 1, args, t0, counts, failures, partial=True)
         shutil.rmtree(work / "out", ignore_errors=True)
-    bad = sum(counts["_all"][s] for s in ("traceback", "hang", "memory", "crash"))
-    result = {
-        "mutations": args.mutations,
-        "seed": args.seed,
-        "seconds": round(time.perf_counter() - t0, 1),
-        "limits": {"seconds": LIMIT_S, "rss_growth_mb": "2 x log size + 200"},
-        "totals": dict(counts["_all"]),
-        "failed": bad,
-        "per_seed_and_kind": {k: dict(v) for k, v in sorted(counts.items()) if k != "_all"},
-        "failures": failures,
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(
-        json.dumps({k: v for k, v in result.items() if k != "per_seed_and_kind"}, indent=2)[:4000]
-    )
+    result = _write(args.out, args.mutations, args, t0, counts, failures, partial=False)
+    bad = int(result["failed"])
+    brief = {k: v for k, v in result.items() if k != "per_seed_and_kind"}
+    print(json.dumps(brief, indent=2)[:4000])
     sys.exit(1 if bad else 0)
 
 
