@@ -188,10 +188,11 @@ def eval_cmd(
     ),
     shards: Path = typer.Argument(..., help="Shards directory."),
     split: Split = typer.Option(Split.test, "--split", help="Split to score."),
-    out: Path = typer.Option(
-        Path("metrics.json"),
+    out: Path | None = typer.Option(
+        None,
         "--out",
-        help="metrics.json path; per_sample.parquet and trajectories.png go beside it.",
+        help="metrics.json path; per_sample.parquet and trajectories.png go beside it "
+        "(default: CKPT/eval_SPLIT[_refined][_shuffled]/metrics.json, runs/line/... for line).",
     ),
     sampler: Sampler | None = typer.Option(
         None, "--sampler", help="ddim or ddpm (default: eval.sampler)."
@@ -219,6 +220,10 @@ def eval_cmd(
     from drift.evaluate import evaluate
     from drift.params import check_out_file, check_split_has_rows
 
+    if out is None:  # next to its input: the run folder, not the current one
+        folder = f"eval_{split.value}" + ("_refined" if refine else "")
+        folder += "_shuffled" if shuffle_scenes else ""
+        out = (Path("runs") / "line" if str(ckpt) == "line" else ckpt) / folder / "metrics.json"
     check_out_file(out, "metrics.json")
     cfg = _sampler_config("eval", params, sampler, steps, seed, device)
     check_split_has_rows(shards, split.value)

@@ -94,3 +94,26 @@ def test_steps_with_the_ddpm_sampler_say_they_are_ignored(tmp_path: Path) -> Non
     assert "--steps 5 is ignored with the ddpm sampler" in buf.getvalue()
     cfg = _sampler_config("eval", params, Sampler.ddim, 5, None, None)
     assert cfg.steps == 5
+
+
+def test_eval_without_out_writes_next_to_its_input(
+    tmp_path: Path, tiny_dataset: Path, monkeypatch: object
+) -> None:
+    """``drift eval`` without ``--out`` used to drop metrics.json, per_sample.parquet and
+    trajectories.png into the current folder (issue 15); they go under the run now."""
+    import pytest
+
+    from drift.cli import app
+
+    mp = monkeypatch
+    assert isinstance(mp, pytest.MonkeyPatch)
+    mp.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["eval", "line", str(tiny_dataset), "--split", "test"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "runs" / "line" / "eval_test" / "metrics.json").is_file()
+    assert not (tmp_path / "metrics.json").exists()
+    result = CliRunner().invoke(
+        app, ["eval", "line", str(tiny_dataset), "--split", "test", "--refine"]
+    )
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "runs" / "line" / "eval_test_refined" / "per_sample.parquet").is_file()
