@@ -5,8 +5,9 @@ Usage: ``python bench/crash.py [--kills 20] [--duration-s 20] [--work DIR] [--st
 It simulates one short bag and runs every bag-to-shards stage once, uninterrupted, as
 the reference (``ref/``), timing each. Then, per stage, ``--kills`` times: start the
 stage into a fresh folder, ``SIGKILL`` its process group at a random point of its
-reference wall time (uniform in 10-95 %, seeded), look at what is there, and re-run it
-plainly. A case passes when nothing under an output name was partial at the kill (every
+current wall time (uniform in 10-95 %, seeded; the reference run's time at first, then the
+last full re-run's, since the machine's load varies), look at what is there, and re-run
+it plainly. A case passes when nothing under an output name was partial at the kill (every
 visible file byte-identical to the reference) and the re-run gave exactly the
 reference's files (no temp left behind). The training stage is killed the same way on
 a small dataset and resumed with ``--resume`` when it left a ``last.pt``; its weights
@@ -89,9 +90,10 @@ def _kill(argv: list[str], cwd: Path, after_s: float) -> bool:
 def _data_stage(work: Path, stage: str, kills: int, ref_s: float, rng: random.Random) -> dict:
     expected = _files(work / "ref" / stage)
     cases = []
+    est = ref_s  # the stage's wall time now: each case's full re-run updates it (load varies)
     for k in range(kills):
         name = f"killed/{stage}-{k}"
-        after = rng.uniform(0.10, 0.95) * ref_s
+        after = rng.uniform(0.10, 0.95) * est
         hit = _kill(_argv(stage, name), work, after)
         out = work / name
         seen = _files(out) if out.exists() else {}
@@ -99,7 +101,7 @@ def _data_stage(work: Path, stage: str, kills: int, ref_s: float, rng: random.Ra
             rel for rel, d in seen.items()
             if not any(part.startswith(".") for part in Path(rel).parts) and expected.get(rel) != d
         ]  # fmt: skip
-        _run(_argv(stage, name), work)
+        est = _run(_argv(stage, name), work)
         cases.append({"kill_s": round(after, 2), "running": hit, "partial": partial,
                       "rerun_identical": _files(out) == expected})  # fmt: skip
         shutil.rmtree(out)
