@@ -367,7 +367,9 @@ def _train(
         write_weights(_state(planner, ema, opt, step), last)
 
     with progress() as bar:
-        task = bar.add_task(f"train {model}{'-' + ablate if ablate else ''}", total=total)
+        task = bar.add_task(
+            f"train {model}{'-' + ablate if ablate else ''}", total=total, loss=None
+        )
         bar.update(task, completed=step)
         while step < total:
             for batch in loader:
@@ -403,7 +405,7 @@ def _train(
                     live.next_step()
                 if step % cfg.checkpoint_every == 0 or step == total:
                     checkpoint()
-                bar.update(task, completed=step)
+                bar.update(task, completed=step, loss=logs.get("train/loss"))
     elapsed = time.perf_counter() - t0
     if step == start_step:
         checkpoint()
