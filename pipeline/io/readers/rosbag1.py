@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from rosbags.interfaces import MessageDefinitionFormat
-from rosbags.rosbag1 import Reader, ReaderError
+from rosbags.rosbag1 import Reader
 
 from pipeline.errors import BagFormatError
 from pipeline.io.readers.base import BagFormat, BagReader, RawMessage, Topic
@@ -20,7 +20,8 @@ if TYPE_CHECKING:
 
 def _format_error(path: Path, err: BaseException) -> BagFormatError:
     return BagFormatError(
-        f"{path}: cannot read the ROS1 bag ({err}); it may be truncated or unindexed: "
+        f"{path}: cannot read the ROS1 bag ({err or type(err).__name__}); it may be truncated "
+        "or unindexed: "
         "run 'rosbag reindex' on it, or re-copy the file"
     )
 
@@ -35,7 +36,8 @@ class Rosbag1Reader(BagReader):
         try:
             self._reader = Reader(path)
             self._reader.open()
-        except (ReaderError, OSError, ValueError, KeyError, IndexError) as err:
+        except Exception as err:  # a damaged index raises rosbags' ReaderError, struct, lz4
+            # and bz2 errors, and bare AssertionErrors (found by bench/fuzz.py)
             raise _format_error(path, err) from err
         self._by_id = {c.id: c for c in self._reader.connections}
         topics: dict[str, Topic] = {}

@@ -111,3 +111,23 @@ def test_resolve_bags_errors(tmp_path: Path) -> None:
     with pytest.raises(InputNotFoundError, match=r"no bag matches"):
         resolve_bags([], {}, p)
     assert resolve_bags([], {"bags": str(REAL / "rosbagjs-fixtures" / "example*.bag")}, p)
+
+
+def test_a_ros1_index_that_trips_an_assertion_is_a_format_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """rosbags asserts on some damaged index records (``assert size == count * 12``);
+    bench/fuzz.py hit it with a repeated block in three ROS1 bags. It is exit 4 with the
+    bag named, not a traceback."""
+    import rosbags.rosbag1
+
+    def damaged(self: object) -> None:
+        raise AssertionError
+
+    bag = tmp_path / "x.bag"
+    shutil.copyfile(REAL / "rosbagjs-fixtures" / "example-lz4.bag", bag)
+    monkeypatch.setattr(rosbags.rosbag1.Reader, "open", damaged)
+    with pytest.raises(
+        BagFormatError, match=r"x\.bag: cannot read the ROS1 bag \(AssertionError\)"
+    ):
+        open_bag(bag)
