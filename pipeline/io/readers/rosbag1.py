@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
 def _format_error(path: Path, err: BaseException) -> BagFormatError:
     return BagFormatError(
-        f"{path}: cannot read the ROS1 bag ({err or type(err).__name__}); it may be truncated "
+        f"{path}: cannot read the ROS1 bag ({str(err) or type(err).__name__}); it may be truncated "
         "or unindexed: "
         "run 'rosbag reindex' on it, or re-copy the file"
     )
