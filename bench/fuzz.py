@@ -17,8 +17,8 @@ files:
   record lengths and chunk indexes live there) with random or extreme values;
 - ``yaml`` (ROS2 folders): delete a line of metadata.yaml, or change a number in it.
 
-Each mutated log is extracted in a forked child (imports already loaded) with a 10 s
-limit. A run passes when it succeeds or fails with a ``PipelineError`` (a one-line message
+Each mutated log is extracted in a forked child (imports already loaded) with a limit
+of 10 s of CPU time (120 s of wall time for a child that blocks). A run passes when it succeeds or fails with a ``PipelineError`` (a one-line message
 and a documented exit code); it fails on any other exception (a traceback), a hang, or
 a peak RSS above the child's start plus 2 x the log's size + 200 MB.
 
@@ -46,7 +46,8 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
 REAL = ROOT / ".." / "shared" / "data" / "real"
 KINDS = ("truncate", "bitflip", "zero", "repeat", "drop", "header", "yaml")
-LIMIT_S = 10.0
+LIMIT_S = 10.0  # CPU seconds
+WALL_LIMIT_S = 120.0
 MB = 1 << 20
 
 
@@ -154,6 +155,26 @@ def _make_case(seed: Path, kind: str, rng: random.Random, dst: Path) -> tuple[Pa
     return target, sum(f.stat().st_size for f in _files(target)), f"{kind}:{p.name}"
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _wait(conn: Any, pid: int) -> bool:
+    """Whether the child answered before it used ``LIMIT_S`` of CPU (a busy loop) or
+    ``WALL_LIMIT_S`` of wall time (blocked). CPU time, not wall time, is the budget, so
+    that a loaded machine does not count a slow run as a hang."""
+    start = time.monotonic()
+    while not conn.poll(0.2):
+        if _cpu_s(pid) > LIMIT_S or time.monotonic() - start > WALL_LIMIT_S:
+            return bool(conn.poll(0))
+    return True
+
+
 def _child(log: str, out: str, conn: Any) -> None:
     from pipeline.errors import PipelineError
     from pipeline.io.extract import ExtractConfig, extract_bag
@@ -191,7 +212,9 @@ def _write(
         "partial": partial,
         "seed": args.seed,
         "seconds": round(time.perf_counter() - t0, 1),
-        "limits": {"seconds": LIMIT_S, "rss_growth_mb": "2 x log size + 200"},
+        "limits": {
+            "cpu_s": LIMIT_S, "wall_s": WALL_LIMIT_S, "rss_growth_mb": "2 x log size + 200"
+        },
         "totals": dict(counts["_all"]),
         "failed": sum(counts["_all"][s] for s in ("traceback", "hang", "memory", "crash")),
         "per_seed_and_kind": {k: dict(v) for k, v in sorted(counts.items()) if k != "_all"},
@@ -208,6 +231,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", type=Path, default=Path("/tmp/drift_fuzz"))
     ap.add_argument("--out", type=Path, default=OUT / "fuzz.json")
+    ap.add_argument("--only", nargs="*", default=None, help="Only these seeds.")
+    ap.add_argument("--keep-failures", action="store_true", help="Copy failing logs aside.")
     args = ap.parse_args()
     os.environ["DRIFT_NO_PROGRESS"] = "1"
     work: Path = args.work
@@ -222,7 +247,7 @@ def main() -> None:
     counts: dict[str, Counter[str]] = defaultdict(Counter)
     failures: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    names = sorted(seeds)
+    names = sorted(n for n in seeds if not args.only or n in args.only)
     for i in range(args.mutations):
         name = names[i % len(names)]
         kind = KINDS[(i // len(names)) % len(KINDS)]
@@ -230,7 +255,7 @@ def main() -> None:
         parent, child = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_child, args=(str(log), str(work / "out"), child))
         proc.start()
-        got = parent.poll(LIMIT_S)
+        got = _wait(parent, proc.pid)
         res: dict[str, Any] = parent.recv() if got else {"status": "hang"}
         proc.join(1.0)
         if proc.is_alive():
@@ -244,7 +269,9 @@ def main() -> None:
         counts[f"{name}/{kind}"][status] += 1
         counts["_all"][status] += 1
         if res["status"] in ("traceback", "hang", "memory", "crash") and len(failures) < 50:
-            failures.append({"seed": name, "mutation": what, **res})
+            failures.append({"seed": name, "mutation": what, "case": i, **res})
+            if args.keep_failures:  # the damaged log, to replay it
+                shutil.copytree(work / "case", work / "failures" / f"{i:05d}-{name}")
         if (i + 1) % 500 == 0:
             print(f"{i + 1} mutations, {dict(counts['_all'])}", flush=True)
             _write(args.out, i + 1, args, t0, counts, failures, partial=True)
