@@ -3,8 +3,9 @@
 Usage: ``python bench/dag_cost.py LOG [--params params.yaml] [--profile quick] [--out FILE]``
 
 ``LOG`` is the output of ``dvc repro`` with each line prefixed by its Unix time:
-``dvc repro 2>&1 | while IFS= read -r l; do echo "$(date +%s) $l"; done > LOG``. A stage runs from its ``Running stage 'NAME'`` line to the next stage's (the
-last one to the log's last line). Skipped stages ("didn't change") cost nothing and are
+``dvc repro 2>&1 | while IFS= read -r l; do echo "$(date +%s) $l"; done > LOG``.
+A stage runs from its ``Running stage 'NAME'`` line to the next stage's (the last one
+to the log's last line). Skipped stages ("didn't change") cost nothing and are
 listed as such. The simulated seconds come from ``simulate.worlds x
 simulate.duration_s`` of ``--params``.
 

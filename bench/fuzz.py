@@ -18,9 +18,10 @@ files:
 - ``yaml`` (ROS2 folders): delete a line of metadata.yaml, or change a number in it.
 
 Each mutated log is extracted in a forked child (imports already loaded) with a limit
-of 10 s of CPU time (120 s of wall time for a child that blocks). A run passes when it succeeds or fails with a ``PipelineError`` (a one-line message
-and a documented exit code); it fails on any other exception (a traceback), a hang, or
-a peak RSS above the child's start plus 2 x the log's size + 200 MB.
+of 10 s of CPU time (120 s of wall time for a child that blocks). A run passes when it
+succeeds or fails with a ``PipelineError`` (a one-line message and a documented exit
+code); it fails on any other exception (a traceback), a hang, or a peak RSS above the
+child's start plus 2 x the log's size + 200 MB.
 
 Prints and writes ``bench/out/fuzz.json``: counts per seed and mutation kind (ok,
 clean error by exit code, traceback, hang, memory), and the first failures' details.
@@ -212,9 +213,7 @@ def _write(
         "partial": partial,
         "seed": args.seed,
         "seconds": round(time.perf_counter() - t0, 1),
-        "limits": {
-            "cpu_s": LIMIT_S, "wall_s": WALL_LIMIT_S, "rss_growth_mb": "2 x log size + 200"
-        },
+        "limits": {"cpu_s": LIMIT_S, "wall_s": WALL_LIMIT_S, "rss_growth_mb": "2 x log size + 200"},
         "totals": dict(counts["_all"]),
         "failed": sum(counts["_all"][s] for s in ("traceback", "hang", "memory", "crash")),
         "per_seed_and_kind": {k: dict(v) for k, v in sorted(counts.items()) if k != "_all"},
