@@ -123,8 +123,29 @@ def show_cmd(
     err_console.print(f"wrote {png} ({split})")
 
 
+@handle_errors
+def inspect_cmd(
+    bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder or standalone .mcap."),
+    msg_dir: Path | None = typer.Option(
+        None, "--msg-dir", help="Folder of .msg files for ROS2 bags without type definitions."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of text."),
+) -> None:
+    """Topics (types, counts, rates), the TF tree, the LiDAR's point layout or packets, the
+    LiDAR and motion source extract would pick and why, and what later stages would lack
+    (with the flag that fixes it). Exit codes as extract's."""
+    from pipeline.errors import InputNotFoundError
+    from pipeline.tools.inspect_bag import inspect_bag, render
+
+    if not bag.exists():
+        raise InputNotFoundError(f"{bag}: no such file or folder; check the path of the bag")
+    ins = inspect_bag(bag, msg_dir)
+    typer.echo(json.dumps(ins.as_dict(), indent=2) if as_json else render(ins))
+
+
 def register(app: typer.Typer) -> None:
     """Add this layer's commands to ``app``."""
     app.command("validate")(validate_cmd)
+    app.command("inspect")(inspect_cmd)
     app.command("stats")(stats_cmd)
     app.command("show")(show_cmd)
