@@ -178,7 +178,11 @@ def plan(
         planner = Refined(planner, cfg.refinement)
     dcfg = data_config_for(meta, mcfg)
     if extracts:
-        rows = [r for e in extracts for r in samples_from_extract(e, extract_cfg, dcfg)]
+        from pipeline.io.extracted import extract_folders
+
+        # an extract/<bag_id>/ folder, or a root of them (as register and label take)
+        folders = [f.path for e in extracts for f in extract_folders(Path(e))]
+        rows = [r for e in folders for r in samples_from_extract(e, extract_cfg, dcfg)]
     elif shards is not None:
         rows = [ds[i] for ds, i in find_samples(shards, ids, dcfg)]
     else:  # unreachable: checked above

@@ -137,6 +137,11 @@ def test_cli_plan_extract(tmp_path: Path, tiny_dataset: Path) -> None:
     with out.open("rb") as fh:
         topics = [ch.topic for _, ch, _ in make_reader(fh).iter_messages()]
     assert topics.count("/drift/plan") == 3 and topics.count("/drift/cloud") == 3
+    # the root of extract folders works too, as register and label take it (issue 15)
+    args = ["plan", str(tmp_path / "ck"), "--extract", str(folder.parent), "--max-anchors", "3"]
+    res = runner.invoke(app, [*args, "--out", str(out), "--params", str(params)])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["anchors"] == 3
     res = runner.invoke(
         app, ["plan", str(tmp_path / "ck"), "--out", str(out), "--params", str(params)]
     )
