@@ -178,10 +178,17 @@ def plan(
         planner = Refined(planner, cfg.refinement)
     dcfg = data_config_for(meta, mcfg)
     if extracts:
-        from pipeline.io.extracted import extract_folders
+        from pipeline.io.extracted import SCANS
 
         # an extract/<bag_id>/ folder, or a root of them (as register and label take)
-        folders = [f.path for e in extracts for f in extract_folders(Path(e))]
+        folders = [
+            f
+            for e in map(Path, extracts)
+            for f in (
+                [e] if (e / SCANS).is_file() or not e.is_dir()
+                else sorted(p for p in e.iterdir() if (p / SCANS).is_file()) or [e]
+            )
+        ]  # fmt: skip
         rows = [r for e in folders for r in samples_from_extract(e, extract_cfg, dcfg)]
     elif shards is not None:
         rows = [ds[i] for ds, i in find_samples(shards, ids, dcfg)]
