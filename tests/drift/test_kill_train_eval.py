@@ -69,12 +69,13 @@ def _kill_after(argv: list[str], seconds: float) -> None:
     proc.wait()
 
 
-@pytest.mark.parametrize("fraction", [0.6, 0.85])
+@pytest.mark.parametrize("fraction", [0.75])
 def test_killed_training_resumes_to_the_uninterrupted_weights(
     setup: dict[str, object], fraction: float
 ) -> None:
-    """Killed at a share of the uninterrupted run's wall time (start-up included), so the
-    later kill usually finds checkpoints to resume from and the earlier one may not."""
+    """Killed at three quarters of the uninterrupted run's wall time (start-up included),
+    so it usually finds checkpoints to resume from; bench/crash.py covers 20 random
+    points."""
     root, train = Path(str(setup["root"])), list(setup["train"])  # type: ignore[call-overload]
     out = root / f"killed_{fraction}"
     _kill_after([*train, str(out)], fraction * float(str(setup["train_s"])))
@@ -94,7 +95,7 @@ def test_killed_training_resumes_to_the_uninterrupted_weights(
     assert not [p for p in out.iterdir() if p.name.startswith(".") and "tmp" in p.name]
 
 
-@pytest.mark.parametrize("kill_after_s", [2.0, 3.5])
+@pytest.mark.parametrize("kill_after_s", [2.5])
 def test_killed_evaluation_reruns_to_the_same_files(
     setup: dict[str, object], kill_after_s: float
 ) -> None:

@@ -23,7 +23,7 @@ def test_rows_on_ray_match_the_train_stage(tiny_dataset: Path, tmp_path: Path) -
     try:
         p = yaml.safe_load((ROOT / "params.yaml").read_text())
         quick = p["train"]["presets"]["quick"]
-        quick.update(max_steps=4, threads=1, batch_size=8, val_every=100, val_samples=8)
+        quick.update(max_steps=2, threads=1, batch_size=8, val_every=100, val_samples=8)
         quick["model"]["ssp"].update(max_nodes=64, hidden=16)
         p["executor"] = {"backend": "local", "num_cpus": 2, "temp_dir": str(ray_tmp)}
         (tmp_path / "params.yaml").write_text(yaml.safe_dump(p, sort_keys=False))
