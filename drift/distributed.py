@@ -167,6 +167,19 @@ def _worker(
 def spawn(nproc: int, fn: Callable[..., Any], *args: Any) -> None:
     """Run ``fn(*args)`` in ``nproc`` new processes that form one process group (each sees
     RANK/WORLD_SIZE as under torchrun)."""
+    import sys
+    from pathlib import Path
+
     from torch.multiprocessing.spawn import spawn as mp_spawn
 
-    mp_spawn(_worker, args=(nproc, free_port(), fn, args), nprocs=nproc, join=True)
+    # the children re-import this package by name: its own root first, so that a folder
+    # of the same name earlier on the path (tests/pipeline under pytest) cannot shadow it
+    root = str(Path(__file__).resolve().parents[1])
+    added = root not in sys.path[:1]
+    if added:
+        sys.path.insert(0, root)
+    try:
+        mp_spawn(_worker, args=(nproc, free_port(), fn, args), nprocs=nproc, join=True)
+    finally:
+        if added:
+            sys.path.remove(root)

@@ -72,24 +72,17 @@ def test_a_corrupt_checkpoint_is_one_line_with_the_bad_format_code(
 
 def test_steps_with_the_ddpm_sampler_say_they_are_ignored(tmp_path: Path) -> None:
     """``--sampler ddpm --steps 5`` used to run all T steps without a word (issue 15)."""
+    import io
+    from contextlib import redirect_stderr
     from pathlib import Path as P
 
     from drift.cli import Sampler, _sampler_config
 
     params = P(__file__).resolve().parents[2] / "params.yaml"
-    import io
-    from contextlib import redirect_stderr
-
-    from pipeline.cliutil import err_console
-
     buf = io.StringIO()
-    old = err_console.file
-    err_console.file = buf
-    try:
-        with redirect_stderr(buf):
-            cfg = _sampler_config("eval", params, Sampler.ddpm, 5, None, None)
-    finally:
-        err_console.file = old
+    # the stderr console writes to whatever sys.stderr is at print time
+    with redirect_stderr(buf):
+        cfg = _sampler_config("eval", params, Sampler.ddpm, 5, None, None)
     assert cfg.sampler == "ddpm" and cfg.steps is None
     assert "--steps 5 is ignored with the ddpm sampler" in buf.getvalue()
     cfg = _sampler_config("eval", params, Sampler.ddim, 5, None, None)
