@@ -10,7 +10,7 @@ from typing import Any
 import typer
 
 from drift.report import register as register_report
-from pipeline.cliutil import handle_errors, version_option
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, version_option
 from pipeline.config import DEFAULT_PARAMS
 from pipeline.config import section as params_section
 
@@ -297,10 +297,8 @@ def train_all_cmd(
     runs: Path = typer.Option(Path("runs"), "--runs", help="Folder of the rows' run folders."),
     row: list[str] = typer.Option(None, "--row", help="Only these rows (repeatable)."),
     dvc_yaml: Path = typer.Option(Path("dvc.yaml"), "--dvc-yaml", help="Where the rows are."),
-    executor: str | None = typer.Option(
-        None, "--executor", help="local or ray (default: params.yaml executor.backend)."
-    ),
-    address: str | None = typer.Option(None, "--address", help="Ray cluster to join."),
+    executor: str | None = EXECUTOR_OPTION,
+    address: str | None = ADDRESS_OPTION,
     params: Path = PARAMS_OPT,
 ) -> None:
     """Train every row of dvc.yaml's train stage, side by side on Ray (one task per row,

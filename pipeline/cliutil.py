@@ -177,7 +177,7 @@ def _check_executor(value: str | None) -> str | None:
 EXECUTOR_OPTION: Any = typer.Option(
     None,
     "--executor",
-    callback=lambda value: _check_executor(value),
+    callback=_check_executor,
     help="local (this process, bag by bag) or ray (one Ray task per bag); "
     "default: params.yaml executor.backend.",
 )

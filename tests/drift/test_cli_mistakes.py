@@ -11,6 +11,8 @@ from pipeline.errors import ExitCode
 if TYPE_CHECKING:
     from pathlib import Path
 
+    import pytest
+
 
 def test_eval_of_an_empty_split_is_one_line_not_a_bug(tmp_path: Path, tiny_dataset: Path) -> None:
     import shutil
@@ -90,17 +92,13 @@ def test_steps_with_the_ddpm_sampler_say_they_are_ignored(tmp_path: Path) -> Non
 
 
 def test_eval_without_out_writes_next_to_its_input(
-    tmp_path: Path, tiny_dataset: Path, monkeypatch: object
+    tmp_path: Path, tiny_dataset: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """``drift eval`` without ``--out`` used to drop metrics.json, per_sample.parquet and
     trajectories.png into the current folder (issue 15); they go under the run now."""
-    import pytest
-
     from drift.cli import app
 
-    mp = monkeypatch
-    assert isinstance(mp, pytest.MonkeyPatch)
-    mp.chdir(tmp_path)
+    monkeypatch.chdir(tmp_path)
     result = CliRunner().invoke(app, ["eval", "line", str(tiny_dataset), "--split", "test"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "runs" / "line" / "eval_test" / "metrics.json").is_file()

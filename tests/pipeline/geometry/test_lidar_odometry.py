@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +76,7 @@ def test_a_drive_without_odometry_goes_through_the_chain(no_odometry: Path) -> N
     true_end, end = np.array([tx[-1] - tx[0], ty[-1] - ty[0]]), np.array([x[-1], y[-1]])
     cos = float(true_end @ end / np.linalg.norm(true_end) / np.linalg.norm(end))
     assert cos > 0.9 and 0.4 < np.linalg.norm(end) / np.linalg.norm(true_end) < 1.2
-    assert report["ate"]["odometry"]["xy_rmse_m"] >= 0.0
+    assert np.isfinite(report["ate"]["odometry"]["xy_rmse_m"])  # scored against the truth
     for stage in (
         ["map", str(root / "reg"), "--extract", str(root / "ex"), "--out", str(root / "map")],
         ["label", str(root / "ex"), "--register", str(root / "reg"), "--map",
@@ -87,4 +86,3 @@ def test_a_drive_without_odometry_goes_through_the_chain(no_odometry: Path) -> N
         assert r.exit_code == 0, (stage[0], r.stderr)
     labels = pq.read_table(next((root / "labels").glob("*/labels.parquet")))
     assert labels.num_rows > 0
-    shutil.rmtree(root / "reg2")
