@@ -76,10 +76,12 @@ class _Progress(Progress):
         if not done and now - self._logged.get(task_id, now - LOG_EVERY_S) < LOG_EVERY_S:
             return
         self._logged[task_id] = -1.0 if done else now
-        of = f"/{task.total:g}" if task.total is not None else ""
+        # a task counted as a fraction of 1 (simulate) reads better as a percentage
+        done_txt = f"{task.completed:g}" if task.total != 1 else f"{100 * task.completed:.0f} %"
+        of = f"/{task.total:g}" if task.total not in (None, 1) else ""
         loss = task.fields.get("loss")
         extra = f", loss {loss:.4g}" if isinstance(loss, float) else ""
-        line = f"{task.description}: {task.completed:g}{of}{extra} ({task.elapsed or 0:.0f} s)"
+        line = f"{task.description}: {done_txt}{of}{extra} ({task.elapsed or 0:.0f} s)"
         sys.stderr.write(line + "\n")
         sys.stderr.flush()
 
