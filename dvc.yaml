@@ -154,6 +154,7 @@ stages:
         - dataset/meta
         - drift/data.py
         - drift/diffusion.py
+        - drift/distributed.py
         - drift/losses.py
         - drift/train.py
         - drift/models

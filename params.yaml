@@ -175,6 +175,10 @@ train:
   # free for deterministic regressors (BC FDE 0.002 m) and hides DTG's missed goals.
   model:
     target_anchor: false
+    # every row plans in the goal frame (the scene turned about the robot so that the goal
+    # lies on +x, the plan turned back): not in the paper; chosen with bench/probe_fit.py
+    # on the train split's validation part (docs/DECISIONS.md "Goal frame")
+    goal_frame: true
   data:
     max_points: 4096
     max_obstacles: 1024
@@ -185,13 +189,16 @@ train:
     augment: true           # random yaw rotation and mirroring of training rows
     augment_yaw_deg: 180.0
     augment_mirror: true
+    # rows whose straight line to the goal collides, drawn as this share of every batch
+    # (35 % of the quick train part); with goal_frame, what teaches the detours
+    line_hit_share: 0.8
   presets:
     quick:
       epochs: 15
       stage1_epochs: 10
-      # 300 steps keep the default DAG near 20 minutes on a 2-core CPU; every row is
-      # under-trained at this budget (see README "Measured figures")
-      max_steps: 300
+      # 400 steps: bench/probe_fit.py's budget, where goal_frame + line_hit_share first
+      # steered (val); every row is under-trained at it (see README "Measured figures")
+      max_steps: 400
       batch_size: 32
       lr: 0.002
       weight_decay: 0.0001

@@ -75,6 +75,11 @@ class DataConfig:
         augment: rotate and mirror training rows (never validation or evaluation rows).
         augment_yaw_deg: rotations are uniform in [-augment_yaw_deg, augment_yaw_deg].
         augment_mirror: mirror half of the training rows about the x axis.
+        line_hit_share: draw training rows whose straight line to the goal collides
+            (with the row's capped obstacle set, L_coll's) with this expected share of
+            every batch, by sampling with replacement; None draws each row once per
+            epoch. The straight line is clear in most rows, so without it a few hundred
+            steps teach the plan that goes straight at the goal.
     """
 
     max_points: int = 4096
@@ -87,6 +92,7 @@ class DataConfig:
     augment: bool = False
     augment_yaw_deg: float = 180.0
     augment_mirror: bool = True
+    line_hit_share: float | None = None
 
 
 def _channel_stats(entry: Any, channels: int, key: str) -> np.ndarray:

@@ -79,7 +79,12 @@ class GlobalBatchSampler(Sampler[list[tuple[int, int]]]):
     """Batches of ``(row, epoch)`` keys: one permutation per epoch seeded by (seed, epoch),
     cut into global batches of ``batch`` rows, of which rank ``rank`` of ``world`` keeps
     its contiguous share. One iteration is one epoch; ``skip`` leaves out the first
-    batches of the first epoch iterated (a resumed run)."""
+    batches of the first epoch iterated (a resumed run).
+
+    With ``weights`` (n,) an epoch is instead ``n`` draws with replacement, row i with
+    probability weights[i] / sum, from the same (seed, epoch) generator; the key's second
+    element is then unique per draw (epoch · n + draw), so a row drawn twice is augmented
+    twice, differently."""
 
     def __init__(
         self,
@@ -92,8 +97,15 @@ class GlobalBatchSampler(Sampler[list[tuple[int, int]]]):
         drop_last: bool = True,
         epoch: int = 0,
         skip: int = 0,
+        weights: np.ndarray | None = None,
     ) -> None:
         self.n, self.batch, self.seed = n, batch, seed
+        self.p = None
+        if weights is not None:
+            w = np.asarray(weights, dtype=np.float64)
+            if w.shape != (n,) or not np.all(w >= 0) or w.sum() <= 0:
+                raise ValueError("GlobalBatchSampler weights: n non-negative values, not all 0")
+            self.p = w / w.sum()
         self.rank, self.world, self.drop_last = rank, world, drop_last
         self.epoch, self.skip = epoch, skip
 
@@ -112,11 +124,19 @@ class GlobalBatchSampler(Sampler[list[tuple[int, int]]]):
     def __iter__(self) -> Iterator[list[tuple[int, int]]]:
         epoch, skip = self.epoch, self.skip
         self.epoch, self.skip = epoch + 1, 0
-        perm = np.random.default_rng([self.seed, epoch]).permutation(self.n)
+        rng = np.random.default_rng([self.seed, epoch])
+        if self.p is None:
+            perm = rng.permutation(self.n)
+            keys = np.full(self.n, epoch, dtype=np.int64)
+        else:
+            perm = rng.choice(self.n, size=self.n, replace=True, p=self.p)
+            keys = epoch * self.n + np.arange(self.n, dtype=np.int64)
         for b in range(skip, self.batches()):
-            rows = perm[b * self.batch : (b + 1) * self.batch]
+            lo, hi = b * self.batch, (b + 1) * self.batch
+            rows, key = perm[lo:hi], keys[lo:hi]
             off, length = self.shares(len(rows))[self.rank]
-            yield [(int(r), epoch) for r in rows[off : off + length]]
+            sl = slice(off, off + length)
+            yield [(int(r), int(k)) for r, k in zip(rows[sl], key[sl], strict=True)]
 
 
 def free_port() -> int:

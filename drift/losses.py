@@ -184,8 +184,19 @@ def l_coll(
         hinge = (r_safe - d).clamp_min(0.0) ** 2
         return _mean((hinge * mask.unsqueeze(1)).sum(dim=(1, 2)), w)
     pts = densify_path(traj, step_m)
-    d = torch.cdist(pts, obstacles[..., :2]).masked_fill(~mask.unsqueeze(1), float("inf"))
-    nearest = d.amin(dim=2) if d.shape[2] else pts.new_full(pts.shape[:2], float("inf"))
+    if obstacles.shape[1] == 0:
+        return traj.sum() * 0.0
+    # The nearest point is found without autograd (the (B, P, K) table is the cost), and
+    # only the distance to it is differentiated: the gradient of a min is that of its
+    # argmin, so this is the same loss and gradient as differentiating the whole table.
+    oxy = obstacles[..., :2]
+    with torch.no_grad():
+        d_all = torch.cdist(pts, oxy).masked_fill(~mask.unsqueeze(1), float("inf"))
+        d_min, arg = d_all.min(dim=2)
+    near = torch.gather(oxy, 1, arg.unsqueeze(-1).expand(-1, -1, 2))  # B, P, 2
+    nearest = torch.where(
+        torch.isfinite(d_min), (pts - near).square().sum(-1).clamp_min(1e-12).sqrt(), d_min
+    )
     hinge = (r_safe - nearest).clamp_min(0.0) ** 2
     seg = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)
     ds = torch.cat([seg, seg[:, -1:]], dim=1).detach()

@@ -136,6 +136,28 @@ def train_config(
     return cfg
 
 
+def line_hit_weights(
+    ds: ShardDataset, share: float | None, mcfg: M.MetricsConfig
+) -> np.ndarray | None:
+    """Per-row draw weights that give line-hit rows ``share`` of the draws (None: none).
+
+    A row is a line hit when the straight line to its goal comes within the collision
+    radius of its (capped) obstacle points. Reading every row once here fills the
+    dataset's cache, which the first epoch would fill anyway.
+    """
+    if share is None:
+        return None
+    if not 0.0 < share < 1.0:
+        raise DataError(f"train.data.line_hit_share: {share} is not in (0, 1); use e.g. 0.8")
+    rows = [ds[(i, 0)] for i in range(len(ds))]
+    goal = np.stack([r["goal"] for r in rows]) if rows else np.zeros((0, 2), np.float32)
+    hit = M.collisions(M.straight_line(goal), [r["obstacles"] for r in rows], mcfg.collision_radius)
+    frac = float(hit.mean()) if len(hit) else 0.0
+    if frac in (0.0, 1.0):
+        return None  # nothing to re-weight
+    return np.where(hit, share / frac, (1.0 - share) / (1.0 - frac))
+
+
 def resolve_device(name: str) -> torch.device:
     """``auto`` picks CUDA when present, else CPU."""
     if name == "auto":
@@ -301,6 +323,7 @@ def _train(
         rank=rank,
         world=world,
         drop_last=len(train_ds) > cfg.batch_size,
+        weights=line_hit_weights(train_ds, cfg.data.line_hit_share, mcfg),
     )
     loader: DataLoader[Any] = DataLoader(
         train_ds,

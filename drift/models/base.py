@@ -12,6 +12,10 @@ A batch is a dict of tensors (all in the anchor's local frame, metres):
 - ``obstacles``: (B, K, 3) float32 padded obstacle points (z in the obstacle band)
 - ``obstacles_mask``: (B, K) bool
 
+A planner with ``goal_frame`` set works in the goal frame: :meth:`Planner.frame_in` turns
+the batch about the robot so that the goal lies on +x, and :meth:`Planner.frame_out`
+turns the plan back, so ``loss`` and ``sample`` keep the local frame's contract.
+
 Every model is a ``Planner``: ``loss(batch) -> dict`` of scalar tensors with key
 ``"loss"`` the total to minimize, and ``sample(batch, ...) -> (B, 16, 2)`` in
 metres. The planner owns its normalizer (from the dataset's ``meta/stats.json``).
@@ -30,6 +34,39 @@ VEL_FRAMES = 10
 Batch = dict[str, torch.Tensor]
 
 
+#: batch keys holding positions in the local frame (the first two coordinates are xy)
+FRAME_KEYS = ("points", "obstacles", "goal", "goal_far", "traj")
+
+
+def goal_rotation(goal: torch.Tensor) -> torch.Tensor:
+    """(B, 2) goals → (B, 2, 2) rotations R with R g on +x (identity for a goal at 0)."""
+    th = torch.atan2(goal[:, 1], goal[:, 0])
+    c, s = torch.cos(th), torch.sin(th)
+    return torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2)
+
+
+def rotate_xy(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
+    """``x`` (B, ..., >=2) with its first two coordinates turned by ``rot`` (B, 2, 2)."""
+    flat = x.reshape(x.shape[0], -1, x.shape[-1])
+    xy = flat[..., :2] @ rot.transpose(1, 2)
+    return torch.cat([xy, flat[..., 2:]], dim=-1).reshape(x.shape)
+
+
+def to_goal_frame(batch: Batch) -> tuple[Batch, torch.Tensor]:
+    """The batch turned into the goal frame, and the rotation used (B, 2, 2)."""
+    rot = goal_rotation(batch["goal"])
+    out = dict(batch)
+    for key in FRAME_KEYS:
+        if key in batch:
+            out[key] = rotate_xy(batch[key], rot)
+    return out, rot
+
+
+def from_goal_frame(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
+    """Positions ``x`` (B, ..., >=2) in the goal frame back in the local frame."""
+    return rotate_xy(x, rot.transpose(1, 2))
+
+
 class Planner(nn.Module):
     """Base class of every trainable planner (DRIFT, baselines, ablations)."""
 
@@ -38,6 +75,22 @@ class Planner(nn.Module):
     #: how a non-diffusion planner plans, for the results table: "none" for a
     #: deterministic forward pass, "latent" for one decoder pass from a sampled z
     sampling: str = "none"
+
+    @property
+    def goal_frame(self) -> bool:
+        """Whether the planner works in the goal frame (its config's ``goal_frame``)."""
+        return bool(getattr(getattr(self, "cfg", None), "goal_frame", False))
+
+    def frame_in(self, batch: Batch) -> tuple[Batch, torch.Tensor | None]:
+        """The batch in the planner's working frame, and the rotation (None: local)."""
+        if not self.goal_frame:
+            return batch, None
+        return to_goal_frame(batch)
+
+    @staticmethod
+    def frame_out(x: torch.Tensor, rot: torch.Tensor | None) -> torch.Tensor:
+        """Positions in the working frame back in the local frame."""
+        return x if rot is None else from_goal_frame(x, rot)
 
     def loss(
         self, batch: Batch, weights: dict[str, float] | None = None

@@ -84,6 +84,7 @@ class BaselineConfig:
         goal_dim: size of the goal encoding.
         target_anchor: predict the deviation from the straight line origin → goal (as
             DRIFT does); False predicts the plan itself.
+        goal_frame: plan in the goal frame (as DRIFT does; ``drift.models.base``).
     """
 
     ssp: SSPConfig = field(default_factory=SSPConfig)
@@ -91,6 +92,7 @@ class BaselineConfig:
     aux_losses: bool = True
     goal_dim: int = 64
     target_anchor: bool = False
+    goal_frame: bool = False
 
 
 class BaselinePlanner(Planner):
@@ -186,6 +188,7 @@ class RegressionPlanner(BaselinePlanner):
         self, batch: Batch, weights: dict[str, float] | None = None
     ) -> dict[str, torch.Tensor]:
         """Waypoint MSE (normalized) + DRIFT's auxiliaries (see ``drift.models.bc``)."""
+        batch, _ = self.frame_in(batch)
         pred = self(batch)
         simple = L.l_simple(pred, self.normalizer.traj_to_norm(batch["traj"]))
         return self.total(simple, pred, batch, weights)
@@ -200,7 +203,8 @@ class RegressionPlanner(BaselinePlanner):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """The plan (B, 16, 2) in metres; ``sampler``, ``steps``, ``generator`` are unused."""
-        return self.normalizer.traj_to_metres(self(batch))
+        batch, rot = self.frame_in(batch)
+        return self.frame_out(self.normalizer.traj_to_metres(self(batch)), rot)
 
 
 @dataclass

@@ -76,6 +76,7 @@ class CVAEPlanner(BaselinePlanner):
         self, batch: Batch, weights: dict[str, float] | None = None
     ) -> dict[str, torch.Tensor]:
         """Reconstruction MSE + β·KL (+ DRIFT's auxiliaries on the reconstruction)."""
+        batch, _ = self.frame_in(batch)
         x0 = self.normalizer.traj_to_norm(batch["traj"])
         cond = self.condition(batch)
         base = self.anchor(batch)
@@ -103,11 +104,13 @@ class CVAEPlanner(BaselinePlanner):
 
         ``sampler``/``steps`` are unused (one decoder pass).
         """
+        batch, rot = self.frame_in(batch)
         cond = self.condition(batch)
         z = torch.randn(
             (cond.shape[0], self.cfg.latent_dim), generator=generator, device=cond.device
         )
-        return self.normalizer.traj_to_metres(self.decode(z, cond) + self.anchor(batch))
+        plan = self.normalizer.traj_to_metres(self.decode(z, cond) + self.anchor(batch))
+        return self.frame_out(plan, rot)
 
 
 __all__ = ["CVAEConfig", "CVAEPlanner"]

@@ -62,6 +62,9 @@ class DriftConfig:
     #: the deviation from that line (False: the paper's plain MLP_out(h_m)); it wraps any
     #: denoiser, so the ablations keep it and isolate only what they remove
     target_anchor: bool = False
+    #: plan in the goal frame: the batch is turned about the robot so that the goal lies
+    #: on +x, and the plan is turned back (``drift.models.base``); False: the local frame
+    goal_frame: bool = False
 
 
 def _sub(cls: type[Any], values: dict[str, Any] | None) -> Any:
@@ -80,6 +83,7 @@ def drift_config(config: dict[str, Any]) -> DriftConfig:
         unet=dict(config.get("unet") or {}),
         ablate=config.get("ablate"),
         target_anchor=bool(config.get("target_anchor", False)),
+        goal_frame=bool(config.get("goal_frame", False)),
     )
 
 
@@ -191,6 +195,7 @@ class DriftPlanner(Planner):
         self, batch: Batch, weights: dict[str, float] | None = None
     ) -> dict[str, torch.Tensor]:
         """L_simple + λ_imit L_imit + λ_smooth L_smooth + λ_coll L_coll (§IV-D)."""
+        batch, _ = self.frame_in(batch)
         w = weights or self.cfg.loss.stage(1)
         lw = self.cfg.loss
         norm = self.normalizer
@@ -236,6 +241,7 @@ class DriftPlanner(Planner):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Plan (B, 16, 2) in metres. The scene is encoded once for all denoising steps."""
+        batch, rot = self.frame_in(batch)
         enc = self.encode(batch)
         c_target = self.normalizer.traj_to_norm(batch["goal"])
         b = c_target.shape[0]
@@ -256,4 +262,4 @@ class DriftPlanner(Planner):
             generator=generator,
             device=c_target.device,
         )
-        return self.normalizer.traj_to_metres(x0)
+        return self.frame_out(self.normalizer.traj_to_metres(x0), rot)

@@ -103,6 +103,7 @@ class DTGPlanner(BaselinePlanner):
         self, batch: Batch, weights: dict[str, float] | None = None
     ) -> dict[str, torch.Tensor]:
         """x0 MSE at a uniform t (L_simple) + DRIFT's auxiliaries on x0_hat."""
+        batch, _ = self.frame_in(batch)
         x0 = self.normalizer.traj_to_norm(batch["traj"])
         b = x0.shape[0]
         t = self.diffusion.sample_t(b, x0.device)
@@ -121,6 +122,7 @@ class DTGPlanner(BaselinePlanner):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Plan (B, 16, 2) in metres with DRIFT's samplers; the scene is encoded once."""
+        batch, rot = self.frame_in(batch)
         sg = self.scene_goal(batch)
         base = self.anchor(batch)
 
@@ -136,7 +138,7 @@ class DTGPlanner(BaselinePlanner):
             generator=generator,
             device=sg.device,
         )
-        return self.normalizer.traj_to_metres(x0)
+        return self.frame_out(self.normalizer.traj_to_metres(x0), rot)
 
 
 __all__ = ["DTGConfig", "DTGPlanner", "StaticGRUDenoiser"]

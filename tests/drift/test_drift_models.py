@@ -297,3 +297,48 @@ def test_target_anchor_is_the_goal_line(tiny_dataset: Path) -> None:
     torch.testing.assert_close(line[0], s * goal, rtol=1e-5, atol=1e-5)
     off = build_planner("drift", None, {**SMALL, "target_anchor": False}, load_stats(tiny_dataset))
     assert off.config()["target_anchor"] is False
+
+
+def test_goal_frame_puts_the_goal_on_x_and_turns_back(
+    tiny_batch: dict[str, torch.Tensor],
+) -> None:
+    from drift.models.base import from_goal_frame, to_goal_frame
+
+    work, rot = to_goal_frame(tiny_batch)
+    norm = tiny_batch["goal"].norm(dim=-1)
+    torch.testing.assert_close(work["goal"][:, 0], norm, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(work["goal"][:, 1], torch.zeros_like(norm), rtol=0, atol=1e-5)
+    # z and the distances between points are untouched; the inverse gives the input back
+    torch.testing.assert_close(work["points"][..., 2], tiny_batch["points"][..., 2])
+    back = from_goal_frame(work["traj"], rot)
+    torch.testing.assert_close(back, tiny_batch["traj"], rtol=1e-5, atol=1e-5)
+
+
+def _turned(batch: dict[str, torch.Tensor], yaw: float) -> dict[str, torch.Tensor]:
+    from drift.models.base import FRAME_KEYS, rotate_xy
+
+    c, s = torch.cos(torch.tensor(yaw)), torch.sin(torch.tensor(yaw))
+    n = len(next(iter(batch.values())))
+    rot = torch.stack([torch.stack([c, -s]), torch.stack([s, c])]).expand(n, 2, 2)
+    return {k: rotate_xy(v, rot) if k in FRAME_KEYS else v for k, v in batch.items()}
+
+
+@pytest.mark.parametrize("model", ["drift", "bc"])
+def test_goal_frame_planners_turn_with_the_scene(
+    model: str, tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]
+) -> None:
+    """With ``goal_frame`` a planner's plan turns with the scene (the frame is the goal's),
+    so the yaw of the robot's base_link cannot change what it plans; without it, it does."""
+    cfg = {**SMALL, "goal_frame": True}
+    yaw = 0.7
+    turned = _turned(tiny_batch, yaw)
+    plans = {}
+    for frame in (True, False):
+        torch.manual_seed(0)
+        p = build_planner(model, None, {**cfg, "goal_frame": frame}, load_stats(tiny_dataset))
+        p.eval()
+        a = p.sample(tiny_batch, steps=3, generator=torch.Generator().manual_seed(1))
+        b = p.sample(turned, steps=3, generator=torch.Generator().manual_seed(1))
+        plans[frame] = (_turned({"traj": a}, yaw)["traj"], b)
+    torch.testing.assert_close(plans[True][0], plans[True][1], rtol=1e-3, atol=1e-3)
+    assert float((plans[False][0] - plans[False][1]).abs().max()) > 1e-2
