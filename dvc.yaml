@@ -4,13 +4,15 @@
 # ground-truth side file exists, as the simulator writes).
 stages:
   simulate:
-    cmd: drift-data simulate --params params.yaml
+    cmd: drift-data simulate --params params.yaml --report reports/pipeline/simulate.json
     deps:
       - pipeline/sim
     params:
       - simulate
     outs:
       - data/sim:
+          cache: false
+      - reports/pipeline/simulate.json:
           cache: false
 
   extract:

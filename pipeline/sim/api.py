@@ -14,7 +14,8 @@ Outputs in ``out_dir`` for world ``i`` (stem ``world_{i:03d}``):
   it is logged when complete (stamp + 1/rate_hz). Odometry, /tf and /cmd_vel are logged
   at their stamps; /tf_static once at the start (latched / transient-local).
 - ``sim_manifest.json``: the config and its hash (a re-run with the same config skips),
-  per-world message counts, route events and timings.
+  per-world message counts and route events. Nothing in ``out_dir`` holds a timing, so
+  the same config writes the same bytes; timings go to ``simulate(report=...)``.
 
 Nothing else in the pipeline imports this module: its only product is bag files.
 """
@@ -268,8 +269,13 @@ def simulate(
     force: bool = False,
     on_progress: Callable[[int, float], None] | None = None,
     executor: ExecutorConfig | None = None,
+    report: Path | None = None,
 ) -> list[Path]:
     """Simulate ``cfg.worlds`` drives into ``out_dir``; returns the bag paths, world by world.
+
+    ``report``: a JSON file for the run's timings (per world and in all, seconds per
+    simulated second), kept out of ``out_dir``; with ``up_to_date`` and no timings when
+    the outputs were already up to date.
 
     A second call with the same config finds ``sim_manifest.json`` and does nothing
     (unless ``force``). ``on_progress(world_index, fraction)`` is called per scan (with the
@@ -279,6 +285,8 @@ def simulate(
     out_dir.mkdir(parents=True, exist_ok=True)
     digest = params_hash({"config": cfg.hash_dict(), "version": __version__})
     if not force and _up_to_date(cfg, out_dir, digest):
+        if report is not None:
+            write_json(Path(report), {"config_hash": digest, "up_to_date": True})
         return _expected(cfg, out_dir)
     # a stale manifest must not vouch for half-written outputs
     (out_dir / MANIFEST).unlink(missing_ok=True)
@@ -295,7 +303,9 @@ def simulate(
             for i in range(cfg.worlds)
         ]
         worlds = run_tasks(tasks, executor, description="simulate")
-    total = sum(w["seconds"]["total"] for w in worlds)
+    timing_keys = ("seconds", "seconds_per_sim_second")
+    timings = {w["stem"]: {k: w.pop(k) for k in timing_keys} for w in worlds}
+    total = sum(t["seconds"]["total"] for t in timings.values())
     write_json(
         out_dir / MANIFEST,
         {
@@ -306,8 +316,17 @@ def simulate(
             "lidar_frame": LIDAR_FRAME,
             "point_step": 32 if cfg.padded_points else 22,
             "worlds": worlds,
-            "seconds_total": round(total, 3),
-            "seconds_per_sim_second": round(total / (cfg.duration_s * cfg.worlds), 4),
         },
     )
+    if report is not None:
+        write_json(
+            Path(report),
+            {
+                "tool": f"drift-data simulate {__version__}",
+                "config_hash": digest,
+                "worlds": timings,
+                "seconds_total": round(total, 3),
+                "seconds_per_sim_second": round(total / (cfg.duration_s * cfg.worlds), 4),
+            },
+        )
     return _expected(cfg, out_dir)

@@ -32,6 +32,9 @@ def simulate_cmd(
     force: bool = typer.Option(
         False, "--force", help="Regenerate even if the outputs are up to date."
     ),
+    report: Path | None = typer.Option(
+        None, "--report", help="JSON file for the run's timings (kept out of the bag folder)."
+    ),
     executor: str | None = EXECUTOR_OPTION,
     address: str | None = ADDRESS_OPTION,
 ) -> None:
@@ -60,7 +63,9 @@ def simulate_cmd(
         ex = executor_config(params, executor, address)
         if ex.backend != "local":
             bar.stop()  # the executor shows progress across worlds
-        paths = simulate(cfg, out_dir, force=force, on_progress=on_progress, executor=ex)
+        paths = simulate(
+            cfg, out_dir, force=force, on_progress=on_progress, executor=ex, report=report
+        )
     info(f"{len(paths)} bag(s) in {out_dir}")
     for p in paths:
         typer.echo(str(p))

@@ -37,6 +37,39 @@ def test_simulate_writes_requested_formats_and_prints_paths(tmp_path: Path) -> N
     assert manifest["worlds"][0]["message_counts"]["/velodyne_points"] == 5
 
 
+def test_simulate_outputs_hold_no_timings_and_repeat_byte_for_byte(tmp_path: Path) -> None:
+    """Timings go to --report, never into the bag folder, so a second run writes the same
+    bytes (DVC hashes data/sim, and a timing there would re-run the whole chain)."""
+    import hashlib
+    import json
+
+    def digests(root: Path) -> dict[str, str]:
+        return {
+            str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))
+            if p.is_file()
+        }
+
+    runs = []
+    for name in ("a", "b"):
+        out, report = tmp_path / name, tmp_path / f"{name}.json"
+        args = ["simulate", "--out", str(out), "--worlds", "1", "--duration-s", "0.5"]
+        args += ["--formats", "mcap", "--seed", "3", "--report", str(report)]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+        timings = json.loads(report.read_text())
+        assert timings["worlds"]["world_000"]["seconds"]["total"] > 0
+        assert "seconds" not in (out / "sim_manifest.json").read_text()
+        runs.append(digests(out))
+    assert runs[0] == runs[1]
+    # a run that finds its outputs up to date says so in the report
+    again = tmp_path / "again.json"
+    args = ["simulate", "--out", str(tmp_path / "a"), "--worlds", "1", "--duration-s", "0.5"]
+    args += ["--formats", "mcap", "--seed", "3", "--report", str(again)]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    assert json.loads(again.read_text())["up_to_date"] is True
+
+
 def test_unknown_format_is_a_clean_error(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["simulate", "--out", str(tmp_path), "--formats", "bag,zip"])
     assert result.exit_code == ExitCode.INVALID
