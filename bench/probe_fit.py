@@ -18,6 +18,10 @@ Prints one JSON line and writes it (``--out``).
 
     python bench/probe_fit.py --dataset dataset --fit hits --rows 256 --steps 400
     python bench/probe_fit.py --dataset dataset --fit all --steps 1500 --set loss.coll=10
+    python bench/probe_fit.py --fit all --set model.goal_frame=false --set data.line_hit_share=null
+
+The defaults are the shipped settings (goal frame, line-hit share); the second line is
+the local-frame row of docs/DECISIONS.md's table.
 """
 
 from __future__ import annotations
@@ -38,13 +42,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def _override(params: dict[str, Any], preset: str, item: str) -> None:
-    """``loss.coll=10`` (train.loss), ``data.max_points=2048`` (train.data), else the
-    preset's model: ``gtgru.hidden=128``; ``lr=0.005`` (the preset itself)."""
+def override(params: dict[str, Any], preset: str, item: str) -> None:
+    """``loss.coll=10`` (train.loss), ``data.line_hit_share=null`` (train.data),
+    ``model.goal_frame=false`` (train.model), ``lr=0.005`` (the preset itself), else the
+    preset's model: ``gtgru.hidden=128``. The value is YAML."""
     key, value = item.split("=", 1)
     *path, leaf = key.split(".")
     train = params["train"]
-    if path[:1] in (["loss"], ["data"]):
+    if path[:1] in (["loss"], ["data"], ["model"]):
         node = train.setdefault(path[0], {})
         path = path[1:]
     elif not path:
@@ -56,20 +61,16 @@ def _override(params: dict[str, Any], preset: str, item: str) -> None:
     node[leaf] = yaml.safe_load(value)
 
 
-def canonical(row: dict[str, Any]) -> dict[str, Any]:
-    """The row rotated about the robot so that its goal lies on +x (the goal frame)."""
-    g = np.asarray(row["goal"], dtype=np.float64)
-    th = -float(np.arctan2(g[1], g[0]))
-    c, s = np.cos(th), np.sin(th)
-    rot = np.array([[c, -s], [s, c]], dtype=np.float32)
-    out = dict(row)
-    for key in ("points", "obstacles"):
-        pts = np.array(row[key], dtype=np.float32, copy=True)
-        pts[:, :2] = pts[:, :2] @ rot.T
-        out[key] = pts
-    for key in ("goal", "goal_far", "traj"):
-        out[key] = (np.asarray(row[key], dtype=np.float32) @ rot.T).astype(np.float32)
-    return out
+_SPLIT_KEYS = ("PCR_line_hits", "PCR_line_clear")
+
+
+def _line_hits(rows: list[dict[str, Any]], mcfg: Any) -> np.ndarray:
+    """Per row: the straight line to its goal collides with its obstacle points (PCR's test)."""
+    from drift import metrics as M
+
+    goal = np.stack([r["goal"] for r in rows])
+    obst = [np.asarray(r["obstacles"]) for r in rows]
+    return M.collisions(M.straight_line(goal), obst, mcfg.collision_radius, mcfg.densify_m)
 
 
 def _score(planner: Any, rows: list[dict[str, Any]], mcfg: Any, seed: int) -> dict[str, float]:
@@ -87,16 +88,15 @@ def _score(planner: Any, rows: list[dict[str, Any]], mcfg: Any, seed: int) -> di
     goal = np.stack([r["goal"] for r in rows])
     obst = [np.asarray(r["obstacles"]) for r in rows]
     res = M.evaluate(pred, gt, goal, obst, mcfg)
-    line = M.collisions(M.straight_line(goal), obst, mcfg.collision_radius, mcfg.densify_m)
     hit = M.collisions(pred, obst, mcfg.collision_radius, mcfg.densify_m)
+    split = M.against_straight_line(hit, goal, obst, mcfg)
     return {
         "n": len(rows),
         "ISR": round(float(res["ISR"]), 2),
         "PCR": round(float(res["PCR"]), 2),
         "FDE": round(float(res["FDE"]), 3),
-        "line_hits": int(line.sum()),
-        "PCR_line_hits": round(100.0 * float(hit[line].mean()), 2) if line.any() else None,
-        "PCR_line_clear": round(100.0 * float(hit[~line].mean()), 2) if (~line).any() else None,
+        "line_hits": int(_line_hits(rows, mcfg).sum()),
+        **{k: None if split[k] is None else round(float(split[k]), 2) for k in _SPLIT_KEYS},
     }
 
 
@@ -104,7 +104,7 @@ def main() -> None:
     from drift import metrics as M
     from drift.data import ShardDataset, collate, load_stats
     from drift.models.registry import build_planner
-    from drift.train import train_config
+    from drift.train import line_hit_weights, train_config
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--dataset", type=Path, default=ROOT / "dataset")
@@ -115,24 +115,17 @@ def main() -> None:
     ap.add_argument("--val-rows", type=int, default=400)
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--preset", default="quick")
-    ap.add_argument(
-        "--hit-share",
-        type=float,
-        default=None,
-        help="--fit all: draw line-hit rows with this share of each batch (None: as they come)",
-    )
-    ap.add_argument("--canonical", action="store_true", help="train and score in the goal frame")
     ap.add_argument("--score-every", type=int, default=0, help="also score every N steps")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--set", action="append", default=[], help="override (see _override)")
+    ap.add_argument("--set", action="append", default=[], help="override (see override())")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "probe_fit.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     for item in args.set:
-        _override(params, args.preset, item)
+        override(params, args.preset, item)
     cfg = train_config(params["train"], args.preset)
     mcfg = M.MetricsConfig(**params.get("metrics", {}))
     score_cfg = dataclasses.replace(cfg.data, augment=False, max_obstacles=None, cache=False)
@@ -144,19 +137,13 @@ def main() -> None:
     fit_rows: list[dict[str, Any]] = []
     for i in order:
         r = plain[int(i)]
-        line = M.collisions(
-            M.straight_line(r["goal"][None]), [r["obstacles"]], mcfg.collision_radius
-        )
-        if line[0]:
+        if _line_hits([r], mcfg)[0]:
             fit_rows.append(r)
             if len(fit_rows) == args.rows:
                 break
     vorder = np.random.default_rng(args.seed + 1).permutation(len(val))[: args.val_rows]
     val_rows = [val[int(i)] for i in vorder]
 
-    if args.canonical:
-        fit_rows = [canonical(r) for r in fit_rows]
-        val_rows = [canonical(r) for r in val_rows]
     if args.fit == "hits":
         # training rows: the same rows with L_coll's capped obstacle set
         train_ds = ShardDataset(
@@ -167,16 +154,10 @@ def main() -> None:
         pool = [train_ds[pos[s]] for s in ids]
         draw = lambda g: [pool[j] for j in g.choice(len(pool), cfg.batch_size, replace=False)]  # noqa: E731
     else:
+        # the training sampler's own weights (train.data.line_hit_share)
         train_ds = ShardDataset(args.dataset, "train", cfg.data, part="train", share=plain)
-        prob = None
-        if args.hit_share is not None:
-            goals = np.stack([plain[i]["goal"] for i in range(len(plain))])
-            obst = [plain[i]["obstacles"] for i in range(len(plain))]
-            hit = M.collisions(M.straight_line(goals), obst, mcfg.collision_radius)
-            share = float(hit.mean())
-            prob = np.where(hit, args.hit_share / share, (1 - args.hit_share) / (1 - share))
-            prob = prob / prob.sum()
-            print(f"train part: {hit.mean():.1%} line hits", file=sys.stderr)
+        weights = line_hit_weights(train_ds, cfg.data.line_hit_share, mcfg)
+        prob = None if weights is None else weights / weights.sum()
         n_train = len(train_ds)
         draw = lambda g: [  # noqa: E731
             train_ds[int(j)] for j in g.choice(n_train, cfg.batch_size, replace=True, p=prob)
@@ -203,8 +184,7 @@ def main() -> None:
     curve: list[dict[str, Any]] = []
     for step in range(args.steps):
         planner.train()
-        picked = draw(gen)
-        batch = collate([canonical(r) for r in picked] if args.canonical else picked)
+        batch = collate(draw(gen))
         out = planner.loss(batch, cfg.loss.stage(1 if step < stage1 else 2))
         opt.zero_grad(set_to_none=True)
         out["loss"].backward()
@@ -228,8 +208,8 @@ def main() -> None:
         "ablate": args.ablate,
         "fit": args.fit,
         "set": args.set,
-        "canonical": args.canonical,
-        "hit_share": args.hit_share,
+        "goal_frame": bool(cfg.model.get("goal_frame", False)),
+        "line_hit_share": cfg.data.line_hit_share,
         "preset": args.preset,
         "steps": args.steps,
         "batch_size": cfg.batch_size,

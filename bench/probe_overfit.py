@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT / "tests" / "drift"))
 
 def main() -> None:
     from conftest import write_dataset  # the drift tests' fabricated scenes
+    from probe_fit import override  # the --set syntax (bench/ is the script's folder)
 
     from drift import metrics as M
     from drift.data import ShardDataset, collate, load_stats
@@ -56,17 +57,7 @@ def main() -> None:
     torch.manual_seed(args.seed)
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     for item in args.set:
-        key, value = item.split("=", 1)
-        *path, leaf = key.split(".")
-        node = params["train"]["loss"] if path[:1] == ["loss"] else None
-        if node is None:
-            node = params["train"]["presets"][args.preset].setdefault("model", {})
-            for part in path:
-                node = node.setdefault(part, {})
-        else:
-            for part in path[1:]:
-                node = node.setdefault(part, {})
-        node[leaf] = yaml.safe_load(value)
+        override(params, args.preset, item)
     cfg = train_config(params["train"], args.preset)
     mcfg = M.MetricsConfig(**params.get("metrics", {}))
     with tempfile.TemporaryDirectory() as tmp:

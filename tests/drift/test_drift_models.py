@@ -329,13 +329,12 @@ def test_goal_frame_planners_turn_with_the_scene(
 ) -> None:
     """With ``goal_frame`` a planner's plan turns with the scene (the frame is the goal's),
     so the yaw of the robot's base_link cannot change what it plans; without it, it does."""
-    cfg = {**SMALL, "goal_frame": True}
     yaw = 0.7
     turned = _turned(tiny_batch, yaw)
     plans = {}
     for frame in (True, False):
         torch.manual_seed(0)
-        p = build_planner(model, None, {**cfg, "goal_frame": frame}, load_stats(tiny_dataset))
+        p = build_planner(model, None, {**SMALL, "goal_frame": frame}, load_stats(tiny_dataset))
         p.eval()
         a = p.sample(tiny_batch, steps=3, generator=torch.Generator().manual_seed(1))
         b = p.sample(turned, steps=3, generator=torch.Generator().manual_seed(1))
