@@ -12,11 +12,13 @@ Two workloads:
   inflated like ``drift-data map``, a drive through it with one anchor every ~0.33 m,
   train goals only, no clouds (so no own-cloud check).
 
-Each is labelled twice in the same process:
+Each is labelled in the same process by:
 
 - ``ours``: the labeller (:func:`pipeline.labelling.planner.plan_labels` then
   :func:`pipeline.labelling.repair.repair_labels`): one A* search per goal shared by
   ``anchors_per_search`` anchors, each anchor's labels checked in one KD-tree query;
+  with ``--threads`` search threads (default: this process's CPUs, as the stage runs
+  locally), and again with one, which must give the same labels;
 - ``baseline``: the same (anchor, goal) pairs (ours' planned labels), one independent
   ``pyastar2d.astar_path`` search per label on the whole grid, the same
   post-processing, the same own-cloud check per label (a re-plan is another pyastar2d
@@ -31,11 +33,19 @@ difference, and of the baseline path's excess cost under our move model over our
 optimum (how far from optimal the baseline's path is for the problem ours solves),
 with the baseline's corner cuts counted.
 
-Prints one JSON object: labels/s of each, the ratio, the distributions, where our time
-goes, and peak memory (ru_maxrss of the process; tracemalloc peaks per phase with
-``--trace-memory``, which slows the timed code).
+With ``--root``, the whole stage's work for the bag is timed too
+(:func:`pipeline.labelling.labeller.label_bag` into a temporary folder: its clouds, which
+the ``ours`` timings leave out because both labellers share them, overlapped with the
+searches, then the plot and the Parquet write): ``stage_labels_per_s``.
 
-Usage: ``python bench/label.py [--root DIR | --world sim|boxes] [--baseline-max 300]``
+Prints one JSON object and writes it to ``--out`` (default ``bench/out/label.json``):
+labels/s of each, the ratios (ours with N threads and with one, each against the
+one-thread baseline), the distributions, where our time goes, and peak memory
+(ru_maxrss of the process; tracemalloc peaks per phase with ``--trace-memory``, which
+slows the timed code).
+
+Usage: ``python bench/label.py [--root DIR | --world sim|boxes] [--threads N]
+[--baseline-max 300] [--out FILE]``
 """
 
 from __future__ import annotations
@@ -53,6 +63,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from pipeline.executor import available_cpus
 from pipeline.grids.occupancy_map import FREE, OCCUPIED, OccupancyMap
 from pipeline.labelling import astar as astar_mod
 from pipeline.labelling.astar import SQRT2, astar, path_length_m
@@ -66,6 +77,7 @@ from pipeline.labelling.planner import (
     to_local,
 )
 
+OUT = Path(__file__).resolve().parent / "out"
 RES = 0.1
 INFLATION_M = 0.45
 CLEARANCE_DECAY_M = 1.0
@@ -232,6 +244,41 @@ def load_bag(root: Path, params: Path, bag: str | None) -> dict[str, Any]:
     }
 
 
+def time_stage(root: Path, params: Path, bag: str, threads: int) -> dict[str, Any]:
+    """The label stage's whole work for one bag (``label_bag`` into a temporary folder)."""
+    import tempfile
+
+    from pipeline.config import from_section, section
+    from pipeline.geometry.obstacles import Clearance
+    from pipeline.io.extracted import ExtractFolder
+    from pipeline.labelling.clouds import CloudSpec
+    from pipeline.labelling.labeller import label_bag
+
+    cfg = from_section(LabelConfig, section("label", params))
+    split_cfg = from_section(SplitConfig, section("split", params))
+    shard = section("shard", params)
+    spec = CloudSpec(
+        crop_radius_m=float(shard.get("crop_radius_m", CloudSpec.crop_radius_m)),
+        voxel_m=float(shard.get("voxel_m", CloudSpec.voxel_m)),
+        clearance=Clearance.from_metrics(section("metrics", params)),
+    )
+    ef = ExtractFolder(root / "extract" / bag)
+    with tempfile.TemporaryDirectory(prefix="bench-label-") as tmp:
+        t = time.perf_counter()
+        result = label_bag(
+            ef, root / "register" / bag, root / "map" / bag, Path(tmp) / bag, cfg, split_cfg,
+            None, "bench", spec, threads,
+        )  # fmt: skip
+        seconds = time.perf_counter() - t
+    n = sum(result.samples.values())
+    return {
+        "threads": threads,
+        "labels": n,
+        "seconds": round(seconds, 3),
+        "labels_per_s": round(n / seconds, 1) if seconds > 0 else None,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, default=None, help="DAG outputs (extract/register/map)")
@@ -244,12 +291,17 @@ def main() -> None:
     ap.add_argument("--baseline-max", type=int, default=300, help="labels timed for the baseline")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
+        "--threads", type=int, default=None, help="search threads (default: this process's CPUs)"
+    )
+    ap.add_argument("--out", type=Path, default=OUT / "label.json")
+    ap.add_argument(
         "--trace-memory",
         action="store_true",
         help="tracemalloc peaks per phase (slows numpy-heavy code: timings are then off)",
     )
     args = ap.parse_args()
     trace = tracemalloc if args.trace_memory else None
+    threads = args.threads if args.threads is not None else available_cpus()
 
     import pyastar2d  # dev extra: the baseline only
 
@@ -282,24 +334,40 @@ def main() -> None:
     t0 = time.perf_counter()
     ctx = MapContext.build(occ, cfg)
     t_build = time.perf_counter() - t0
-    with Timed() as timed:
-        t1 = time.perf_counter()
-        planned = plan_labels(ctx, pose, is_test, split, cfg, np.random.default_rng(args.seed))
-        t_plan = time.perf_counter() - t1
-        t2 = time.perf_counter()
-        checked: Counter[str] = Counter()
-        labels: Labels = planned
-        if obstacles is not None:
-            labels, checked = repair_labels(
-                ctx, planned, pose, obstacles, is_test, split, cfg, w["check"],
-                w["clearance_cost"],
-            )  # fmt: skip
-        t_repair = time.perf_counter() - t2
+
+    def ours(n_threads: int) -> tuple[Labels, Labels, Counter[str], float, float, Timed]:
+        # a fresh context each time: every run pays for its landmark fields
+        ctx = MapContext.build(occ, cfg)
+        with Timed() as timed:
+            t1 = time.perf_counter()
+            rng = np.random.default_rng(args.seed)
+            planned = plan_labels(ctx, pose, is_test, split, cfg, rng, threads=n_threads)
+            t_plan = time.perf_counter() - t1
+            t2 = time.perf_counter()
+            checked: Counter[str] = Counter()
+            labels: Labels = planned
+            if obstacles is not None:
+                labels, checked = repair_labels(
+                    ctx, planned, pose, obstacles, is_test, split, cfg, w["check"],
+                    w["clearance_cost"],
+                )  # fmt: skip
+            t_repair = time.perf_counter() - t2
+        return planned, labels, checked, t_plan, t_repair, timed
+
+    planned, labels, checked, t_plan, t_repair, timed = ours(threads)
     peak_ours = trace.get_traced_memory()[1] if trace else 0
     if trace:
         trace.stop()
     n = len(labels.anchor)
     t_ours = t_plan + t_repair
+    _, one_labels, _, t_plan1, t_repair1, _ = ours(1)
+    same_labels = bool(
+        np.array_equal(one_labels.anchor, labels.anchor)
+        and np.array_equal(one_labels.traj, labels.traj)
+        and np.array_equal(one_labels.goal_xy, labels.goal_xy)
+    )
+    t_ours1 = t_plan1 + t_repair1
+    stage = time_stage(root, args.params, w["bag"], threads) if root is not None else None
 
     # baseline: ours' planned pairs, one pyastar2d search each on the full grid
     weights = np.where(ctx.passable, 1.0 + occ.cost, np.inf).astype(np.float32)
@@ -378,6 +446,7 @@ def main() -> None:
 
     m = len(pick)
     ours_rate = n / t_ours if t_ours > 0 else float("nan")
+    ours_rate1 = len(one_labels.anchor) / t_ours1 if t_ours1 > 0 else float("nan")
     base_rate = m / t_base if t_base > 0 else float("nan")
     goals_local = np.stack(
         [to_local(pose[a], g) for a, g in zip(labels.anchor, labels.goal_xy, strict=True)]
@@ -386,13 +455,12 @@ def main() -> None:
     ahead = goals_local[:, 0] > 0
     dists = np.linalg.norm(goals_local, axis=1)
     distinct = len({(float(x), float(y)) for x, y in labels.goal_xy})
-    print(
-        json.dumps(
-            {
+    report = {
                 **workload,
                 "map_cells": list(occ.shape),
                 "load_average_1m": round(os.getloadavg()[0], 2),
                 "cpus": os.cpu_count(),
+                "threads": threads,
                 "resolution_m": res,
                 "anchors": len(pose),
                 "goals_per_anchor": cfg.goals_per_anchor,
@@ -418,16 +486,23 @@ def main() -> None:
                 "ours_s": {
                     "plan": round(t_plan, 3),
                     "own_cloud_check_and_repair": round(t_repair, 3),
-                    "of_which_search": round(timed.seconds, 3),
+                    # summed over the search threads (can exceed the plan's wall time)
+                    "search_thread_seconds": round(timed.seconds, 3),
                 },
                 "ours_labels_per_s": round(ours_rate, 1),
                 "ours_labels_per_s_incl_build": round(n / (t_ours + t_build), 1),
+                "ours_1_thread_s": {"plan": round(t_plan1, 3), "repair": round(t_repair1, 3)},
+                "ours_1_thread_labels_per_s": round(ours_rate1, 1),
+                "threads_give_the_same_labels": same_labels,
+                "stage": stage,
+                "stage_labels_per_s": stage["labels_per_s"] if stage else None,
                 "baseline_labels": m,
                 "baseline_ok": base_ok,
                 "baseline_dropped": dict(base_drop),
                 "baseline_s": round(t_base, 3),
                 "baseline_labels_per_s": round(base_rate, 1),
                 "speedup": round(ours_rate / base_rate, 2),
+                "speedup_1_thread": round(ours_rate1 / base_rate, 2),
                 "baseline_vs_ours_length_abs_diff_m": dist(len_diff),
                 "baseline_path_excess_cost_under_our_model": dist(excess),
                 "baseline_paths_cutting_a_corner": cuts,
@@ -441,10 +516,11 @@ def main() -> None:
                 "dropped": dict(labels.dropped),
                 "own_cloud": dict(checked),
                 "goal_tries": dict(planned.goal_tries),
-            },
-            indent=1,
-        )
-    )
+    }  # fmt: skip
+    text = json.dumps(report, indent=1)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text + "\n")
 
 
 if __name__ == "__main__":

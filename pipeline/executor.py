@@ -62,6 +62,14 @@ class ExecutorConfig:
             raise ValueError(f"num_cpus: {self.num_cpus}: expected at least 1")
 
 
+def available_cpus() -> int:
+    """CPUs this process may run on (its affinity where the OS tells it, else all)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    if affinity is not None:
+        return max(len(affinity(0)), 1)
+    return os.cpu_count() or 1
+
+
 @dataclass(frozen=True)
 class Task:
     """One bag's work: ``fn(*args, **kwargs)``, reported under ``key`` (the bag).
@@ -144,7 +152,7 @@ def _start(cfg: ExecutorConfig) -> bool:
         temp = Path(cfg.temp_dir).absolute()
         temp.mkdir(parents=True, exist_ok=True)
         ray.init(
-            num_cpus=cfg.num_cpus or os.cpu_count() or 1,
+            num_cpus=cfg.num_cpus or available_cpus(),
             include_dashboard=False,
             _temp_dir=str(temp),
             logging_level=logging.WARNING,

@@ -266,7 +266,10 @@ def interpolate_poses(
     pos = position[lo] + (position[hi] - position[lo]) * t[:, None]
     q = slerp(quat[lo], quat[hi], t)
     gap = span * 1e-9
-    exact = np.isin(query, stamps)
+    # a query on a sample stamp: the first stamp >= it is equal (no np.isin, which would
+    # hash the whole track for every lookup)
+    first = np.minimum(np.searchsorted(stamps, query, side="left"), stamps.shape[0] - 1)
+    exact = stamps[first] == query
     gap = np.where(exact, 0.0, gap)
     pos[~inside] = np.nan
     q[~inside] = np.nan

@@ -18,7 +18,8 @@ A* returns the same optimal cost as Dijkstra while expanding only the cells whos
 closed, so it gives the optimal path of each start to that goal at once (how the
 labeller shares one search among the anchors heading for the same goal). The work
 arrays are kept between searches and stamped with a run number, so a search touches
-only the cells it expands.
+only the cells it expands. Each thread has its own work arrays, so searches on one
+grid may run in several threads at once (the kernel releases the GIL).
 
 Without numba (not installed) the same kernel runs as plain Python: correct, slow.
 """
@@ -26,6 +27,7 @@ Without numba (not installed) the same kernel runs as plain Python: correct, slo
 from __future__ import annotations
 
 import math
+import threading
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -221,6 +223,22 @@ class _Work:
         self.run = 0
 
 
+class _Works:
+    """One :class:`_Work` per thread (made on the thread's first search), shared by a
+    grid and its patched copies."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._local = threading.local()
+
+    def get(self) -> _Work:
+        work: _Work | None = getattr(self._local, "work", None)
+        if work is None:
+            work = _Work(self.n)
+            self._local.work = work
+        return work
+
+
 class GridSearch:
     """A* on one cost grid (module docstring); build once, search many times.
 
@@ -241,9 +259,10 @@ class GridSearch:
         finite = self.weight[1:-1, 1:-1][passable]
         self.hscale = float(finite.min()) if finite.size else 1.0
         self._flat = self.weight.reshape(-1)
-        self._work = _Work(self.weight.size)
+        self._works = _Works(self.weight.size)
         self.landmarks = np.zeros((self.weight.size, 0))
-        self.searches = 0
+        self._lock = threading.Lock()
+        self.searches = 0  # paths_to calls on this grid, from any thread
 
     def add_landmarks(self, seeds: np.ndarray, k: int) -> None:
         """Distance fields from ``k`` landmarks, a sharper heuristic for later searches.
@@ -273,7 +292,7 @@ class GridSearch:
 
     def _full(self, cell: tuple[int, int]) -> np.ndarray:
         """Exact distances from ``cell`` to every cell (inf where unreachable)."""
-        work = self._work
+        work = self._works.get()
         work.run += 1
         source = int(self._nodes(np.asarray(cell))[0])
         _astar(
@@ -302,9 +321,10 @@ class GridSearch:
         finite = new[ok]
         out.hscale = min(self.hscale, float(finite.min())) if finite.size else self.hscale
         out._flat = out.weight.reshape(-1)
-        out._work = self._work  # shared: the run number keeps their searches apart
-        out.landmarks = self.landmarks if not cheaper else np.zeros((out.weight.size, 0))
+        out._works = self._works  # shared: the run number keeps their searches apart
+        out._lock = threading.Lock()
         out.searches = 0
+        out.landmarks = self.landmarks if not cheaper else np.zeros((out.weight.size, 0))
         return out
 
     def _nodes(self, cells: np.ndarray) -> np.ndarray:
@@ -330,9 +350,10 @@ class GridSearch:
         """
         targets = self._nodes(starts)
         source = int(self._nodes(np.asarray(goal))[0])
-        work = self._work
+        work = self._works.get()
         work.run += 1
-        self.searches += 1
+        with self._lock:
+            self.searches += 1
         costs = np.asarray(
             _astar(
                 self._flat,

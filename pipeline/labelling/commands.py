@@ -12,7 +12,7 @@ import typer
 from pipeline.atomic import params_hash, write_json
 from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, progress
 from pipeline.config import from_section, section
-from pipeline.executor import ExecutorConfig, Task, executor_config, run_tasks
+from pipeline.executor import ExecutorConfig, Task, available_cpus, executor_config, run_tasks
 from pipeline.geometry.obstacles import Clearance
 from pipeline.io.extracted import extract_folders
 from pipeline.labelling.clouds import CloudSpec
@@ -64,6 +64,10 @@ def run_label(
             previous = {}
     bags: dict[str, Any] = {}
     tasks: list[Task] = []
+    ex = executor if executor is not None else ExecutorConfig()
+    # local: one bag at a time, so its searches take this process's CPUs; a Ray task
+    # keeps to the one CPU it declares. The labels are the same bytes either way.
+    threads = available_cpus() if ex.backend == "local" else 1
     for folder in folders:
         bag_is_test = None if test_bags is None else folder.bag_id in test_bags
         digest = inputs_hash(
@@ -90,9 +94,9 @@ def run_label(
                 bag_is_test,
                 digest,
                 clouds,
+                threads,
             )
             tasks.append(Task(folder.bag_id, label_bag, args, memory_gb=LABEL_MEMORY_GB))
-    ex = executor if executor is not None else ExecutorConfig()
     if ex.backend == "local":
         with progress() as bar:
             task_id = bar.add_task("label", total=len(tasks))

@@ -6,6 +6,7 @@ import hashlib
 import json
 import time
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -129,6 +130,7 @@ def label_bag(
     bag_is_test: bool | None,
     digest: str,
     clouds: CloudSpec | None = None,
+    threads: int = 1,
 ) -> BagResult:
     """Label one bag and write ``out_dir/labels.parquet`` and ``labels.png``.
 
@@ -145,6 +147,9 @@ def label_bag(
             own sample cloud (built as the shard stage builds ``lidar_xyz``) with the
             metric's collision test, and re-planned or dropped when it fails
             (:mod:`pipeline.labelling.repair`).
+        threads: with 2 or more, the A* searches run in that many threads, and the
+            sample clouds are built in another while the labels are planned. The
+            output is the same bytes with any number.
 
     Raises:
         MissingDataError: no motion source, all scans empty, too short, no free
@@ -186,9 +191,19 @@ def label_bag(
     else:
         split = None
         is_test = np.full(len(anchors), bag_is_test)
-    labels = plan_labels(ctx, anchors.pose, is_test, split, cfg, _bag_seed(cfg.seed, folder.bag_id))
+    rng = _bag_seed(cfg.seed, folder.bag_id)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="clouds") as side:
+        # the clouds stream the bag's scans while the searches run (numba, no GIL)
+        building = (
+            side.submit(anchor_obstacles, folder, poses, anchors.frames, clouds)
+            if clouds is not None and threads > 1
+            else None
+        )
+        labels = plan_labels(ctx, anchors.pose, is_test, split, cfg, rng, threads=threads)
+        obstacles = building.result() if building is not None else None
     if clouds is not None:
-        obstacles = anchor_obstacles(folder, poses, anchors.frames, clouds)
+        if obstacles is None:
+            obstacles = anchor_obstacles(folder, poses, anchors.frames, clouds)
         labels, checked = repair_labels(
             ctx,
             labels,

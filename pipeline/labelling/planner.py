@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -42,6 +44,8 @@ from pipeline.labelling.astar import (
 from pipeline.labelling.goals import GroupPool, draw_slot_goal
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+
     from pipeline.grids.occupancy_map import OccupancyMap
     from pipeline.labelling.config import LabelConfig
     from pipeline.labelling.split import BlockSplit
@@ -227,10 +231,13 @@ def plan_labels(
     split: BlockSplit | None,
     cfg: LabelConfig,
     rng: np.random.Generator,
+    *,
+    threads: int = 1,
 ) -> Labels:
     """Goals and labels for (K, 3) anchor poses; ``is_test`` (K,) marks test anchors.
 
     ``split`` (when given) keeps train goals and train labels out of its test blocks.
+    ``threads`` > 1 runs the A* searches in that many threads (the same labels).
     """
     occ = ctx.occ
     starts, ok = ctx.start_cells(pose[:, :2], cfg.snap_radius_m)
@@ -242,11 +249,7 @@ def plan_labels(
         dropped["anchor_in_obstacle"] += int((~ok).sum()) * cfg.goals_per_anchor
     tries: Counter[str] = Counter()
     bearing: Counter[str] = Counter()
-    out_anchor: list[int] = []
-    out_slot: list[int] = []
-    out_goal: list[np.ndarray] = []
-    out_traj: list[np.ndarray] = []
-    out_len: list[float] = []
+    out = _Out()
     order = np.flatnonzero(ok)
     if len(order) and cfg.search_landmarks > 0 and ctx.search.landmarks.shape[1] == 0:
         # landmarks spread along the drive: the searches end at anchors, and a landmark
@@ -258,93 +261,151 @@ def plan_labels(
     key = comp * 2 + is_test.astype(np.int64)
     # goals ahead / behind so far, per split (the slots ask for the side that has fewer)
     sides = {True: [0, 0], False: [0, 0]}
-    for grp in _group(order, key, cfg.anchors_per_search):
-        test = bool(is_test[grp[0]])
-        rmin, rmax = (
-            (cfg.test_goal_min_m, cfg.test_goal_max_m)
-            if test
-            else (cfg.train_goal_min_m, cfg.train_goal_max_m)
-        )
-        gpose = pose[grp]
-        pool = GroupPool.build(ctx, gpose[0], rmin, rmax)
-        used: set[tuple[int, int]] = set()
-        first_ahead = bool(rng.integers(2))
-        # every goal of the group: its anchors' paths, finished and checked in one batch
-        b_anchor: list[int] = []
-        b_slot: list[int] = []
-        b_goal: list[np.ndarray] = []
-        b_cells: list[np.ndarray] = []
-        side = sides[test]
-        for slot in range(cfg.goals_per_anchor):
-            want = side[0] < side[1] if side[0] != side[1] else first_ahead == (slot % 2 == 0)
-            drawn = draw_slot_goal(
-                ctx,
-                gpose,
-                pool,
-                want,
-                int(comp[grp[0]]),
-                rmin,
-                rmax,
-                None if test else split,
-                used,
-                rng,
-                cfg.max_goal_tries,
-                tries,
-                bearing,
+    # first every group's goals (in order: the draws depend only on the rng and the
+    # goals drawn before), each goal's search handed to the pool as it is drawn; then
+    # the groups' labels in order as their searches end. The searches are the same
+    # with any number of threads, so the labels are too.
+    pending: list[tuple[np.ndarray, list[tuple[int, np.ndarray, Future[_Paths]]]]] = []
+    with _search_pool(threads) as pool:
+        for grp in _group(order, key, cfg.anchors_per_search):
+            test = bool(is_test[grp[0]])
+            rmin, rmax = (
+                (cfg.test_goal_min_m, cfg.test_goal_max_m)
+                if test
+                else (cfg.train_goal_min_m, cfg.train_goal_max_m)
             )
-            if drawn is None:
-                dropped["no_goal"] += len(grp)
-                continue
-            goal, ahead = drawn
-            side[0 if ahead else 1] += 1
-            used.add(goal)
-            gxy = occ.cell_to_world(np.array(goal))
-            paths, _ = ctx.search.paths_to(goal, starts[grp])
-            for a_idx, cells in zip(grp, paths, strict=True):
-                if cells is None:
-                    dropped["unreachable"] += 1
+            gpose = pose[grp]
+            pool_cells = GroupPool.build(ctx, gpose[0], rmin, rmax)
+            used: set[tuple[int, int]] = set()
+            first_ahead = bool(rng.integers(2))
+            side = sides[test]
+            searches: list[tuple[int, np.ndarray, Future[_Paths]]] = []
+            for slot in range(cfg.goals_per_anchor):
+                want = side[0] < side[1] if side[0] != side[1] else first_ahead == (slot % 2 == 0)
+                drawn = draw_slot_goal(
+                    ctx,
+                    gpose,
+                    pool_cells,
+                    want,
+                    int(comp[grp[0]]),
+                    rmin,
+                    rmax,
+                    None if test else split,
+                    used,
+                    rng,
+                    cfg.max_goal_tries,
+                    tries,
+                    bearing,
+                )
+                if drawn is None:
+                    dropped["no_goal"] += len(grp)
                     continue
-                b_anchor.append(int(a_idx))
-                b_slot.append(slot)
-                b_goal.append(gxy)
-                b_cells.append(cells)
-        if not b_anchor:
-            continue
-        anchors = np.asarray(b_anchor)
-        finished = finish_labels(ctx, pose[anchors], b_cells, cfg)
-        good: list[int] = []
-        trajs: list[np.ndarray] = []
-        for i, (traj, why) in enumerate(finished):
-            if traj is None:
-                dropped[why] += 1
-            else:
-                good.append(i)
-                trajs.append(traj)
-        if not test and good:
-            inside = enters_test_blocks(
-                split, pose[anchors[good]], np.asarray(trajs), occ.resolution
-            )
-            dropped["train_label_in_test_block"] += int(inside.sum())
-            good = [i for i, bad in zip(good, inside, strict=True) if not bad]
-            trajs = [t for t, bad in zip(trajs, inside, strict=True) if not bad]
-        for i, traj in zip(good, trajs, strict=True):
-            out_anchor.append(b_anchor[i])
-            out_slot.append(b_slot[i])
-            out_goal.append(b_goal[i])
-            out_traj.append(traj)
-            out_len.append(path_length_m(b_cells[i], occ.resolution))
+                goal, ahead = drawn
+                side[0 if ahead else 1] += 1
+                used.add(goal)
+                gxy = occ.cell_to_world(np.array(goal))
+                searches.append((slot, gxy, _submit(pool, ctx.search, goal, starts[grp])))
+            pending.append((grp, searches))
+        for grp, searches in pending:
+            _finish_group(ctx, pose, is_test, split, cfg, grp, searches, dropped, out)
     h = cfg.horizon
     return Labels(
-        anchor=np.asarray(out_anchor, dtype=np.int64),
-        goal_slot=np.asarray(out_slot, dtype=np.int64),
-        goal_xy=np.asarray(out_goal, dtype=np.float64).reshape(-1, 2),
-        traj=np.asarray(out_traj, dtype=np.float64).reshape(-1, h, 2),
-        astar_length_m=np.asarray(out_len, dtype=np.float64),
+        anchor=np.asarray(out.anchor, dtype=np.int64),
+        goal_slot=np.asarray(out.slot, dtype=np.int64),
+        goal_xy=np.asarray(out.goal, dtype=np.float64).reshape(-1, 2),
+        traj=np.asarray(out.traj, dtype=np.float64).reshape(-1, h, 2),
+        astar_length_m=np.asarray(out.length, dtype=np.float64),
         goal_tries=tries,
         dropped=dropped,
         searches=ctx.search.searches - searches0,
         goal_bearing=bearing,
     )
+
+
+_Paths = tuple[list[np.ndarray | None], np.ndarray]
+
+
+@dataclass
+class _Out:
+    """The labels planned so far, in order."""
+
+    anchor: list[int] = field(default_factory=list)
+    slot: list[int] = field(default_factory=list)
+    goal: list[np.ndarray] = field(default_factory=list)
+    traj: list[np.ndarray] = field(default_factory=list)
+    length: list[float] = field(default_factory=list)
+
+
+@contextmanager
+def _search_pool(threads: int) -> Iterator[ThreadPoolExecutor | None]:
+    """A pool of ``threads`` search threads, or None: search in the caller's thread."""
+    if threads <= 1:
+        yield None
+        return
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="astar") as pool:
+        yield pool
+
+
+def _submit(
+    pool: ThreadPoolExecutor | None, search: GridSearch, goal: tuple[int, int], starts: np.ndarray
+) -> Future[_Paths]:
+    if pool is not None:
+        return pool.submit(search.paths_to, goal, starts)
+    done: Future[_Paths] = Future()
+    done.set_result(search.paths_to(goal, starts))
+    return done
+
+
+def _finish_group(
+    ctx: MapContext,
+    pose: np.ndarray,
+    is_test: np.ndarray,
+    split: BlockSplit | None,
+    cfg: LabelConfig,
+    grp: np.ndarray,
+    searches: list[tuple[int, np.ndarray, Future[_Paths]]],
+    dropped: Counter[str],
+    out: _Out,
+) -> None:
+    """One group's labels from its goals' searches: finished, checked, appended to ``out``."""
+    occ = ctx.occ
+    b_anchor: list[int] = []
+    b_slot: list[int] = []
+    b_goal: list[np.ndarray] = []
+    b_cells: list[np.ndarray] = []
+    for slot, gxy, future in searches:
+        paths, _ = future.result()
+        for a_idx, cells in zip(grp, paths, strict=True):
+            if cells is None:
+                dropped["unreachable"] += 1
+                continue
+            b_anchor.append(int(a_idx))
+            b_slot.append(slot)
+            b_goal.append(gxy)
+            b_cells.append(cells)
+    if not b_anchor:
+        return
+    anchors = np.asarray(b_anchor)
+    finished = finish_labels(ctx, pose[anchors], b_cells, cfg)
+    good: list[int] = []
+    trajs: list[np.ndarray] = []
+    for i, (traj, why) in enumerate(finished):
+        if traj is None:
+            dropped[why] += 1
+        else:
+            good.append(i)
+            trajs.append(traj)
+    if not bool(is_test[grp[0]]) and good:
+        inside = enters_test_blocks(split, pose[anchors[good]], np.asarray(trajs), occ.resolution)
+        dropped["train_label_in_test_block"] += int(inside.sum())
+        good = [i for i, bad in zip(good, inside, strict=True) if not bad]
+        trajs = [t for t, bad in zip(trajs, inside, strict=True) if not bad]
+    for i, traj in zip(good, trajs, strict=True):
+        out.anchor.append(b_anchor[i])
+        out.slot.append(b_slot[i])
+        out.goal.append(b_goal[i])
+        out.traj.append(traj)
+        out.length.append(path_length_m(b_cells[i], occ.resolution))
 
 
 def enters_test_blocks(

@@ -140,6 +140,33 @@ def test_shared_search_equals_single_searches() -> None:
         assert c == pytest.approx(ref) and path_cost(cost, p) == pytest.approx(ref)
 
 
+def test_searches_in_several_threads_match_serial_ones() -> None:
+    """One grid searched from 4 threads at once (each with its own work arrays): every
+    path and cost equals the same search run alone, and the count covers them all."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(8)
+    lethal = rng.random((120, 120)) < 0.15
+    cost = np.where(lethal, np.inf, rng.random(lethal.shape)).astype(np.float32)
+    free = np.argwhere(~lethal)
+    jobs = [
+        (tuple(int(v) for v in free[rng.integers(len(free))]), free[rng.choice(len(free), 3)])
+        for _ in range(24)
+    ]
+    serial = GridSearch(cost, lethal)
+    want = [serial.paths_to(g, s) for g, s in jobs]
+    shared = GridSearch(cost, lethal)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        got = list(pool.map(lambda job: shared.paths_to(*job), jobs))
+    assert shared.searches == len(jobs)
+    for (wp, wc), (gp, gc) in zip(want, got, strict=True):
+        np.testing.assert_array_equal(wc, gc)
+        for a, b in zip(wp, gp, strict=True):
+            assert (a is None) == (b is None)
+            if a is not None:
+                np.testing.assert_array_equal(a, b)
+
+
 def brute_force_field(cost: np.ndarray, lethal: np.ndarray, s: tuple[int, int]) -> np.ndarray:
     """Every cell's cost from ``s`` by the textbook Dijkstra (inf where unreachable)."""
     h, w = lethal.shape

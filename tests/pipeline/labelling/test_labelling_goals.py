@@ -107,3 +107,26 @@ def test_distinct_goal_share(share: int, least: float) -> None:
     # a goal is shared by at most anchors_per_search samples
     _, counts = np.unique(labels.goal_xy, axis=0, return_counts=True)
     assert counts.max() <= share
+
+
+def test_search_threads_give_the_same_labels() -> None:
+    """plan_labels with 3 search threads: the same goals, labels and counts as with one."""
+    occ = lopsided_map()
+    pose = drive(n=24)
+    is_test = np.zeros(len(pose), bool)
+    is_test[12:] = True  # both distance rules, two groups' worth of pending searches each
+    out = []
+    for threads in (1, 3):
+        cfg = LabelConfig(goals_per_anchor=4, search_landmarks=1)
+        ctx = MapContext.build(occ, cfg)
+        rng = np.random.default_rng(5)
+        out.append(plan_labels(ctx, pose, is_test, None, cfg, rng, threads=threads))
+    one, three = out
+    assert len(one.anchor) >= 0.9 * 4 * len(pose)
+    np.testing.assert_array_equal(one.anchor, three.anchor)
+    np.testing.assert_array_equal(one.goal_slot, three.goal_slot)
+    np.testing.assert_array_equal(one.goal_xy, three.goal_xy)
+    np.testing.assert_array_equal(one.traj, three.traj)
+    np.testing.assert_array_equal(one.astar_length_m, three.astar_length_m)
+    assert one.searches == three.searches > 0
+    assert one.dropped == three.dropped and one.goal_tries == three.goal_tries
