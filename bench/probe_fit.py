@@ -70,7 +70,7 @@ def _line_hits(rows: list[dict[str, Any]], mcfg: Any) -> np.ndarray:
 
     goal = np.stack([r["goal"] for r in rows])
     obst = [np.asarray(r["obstacles"]) for r in rows]
-    return M.collisions(M.straight_line(goal), obst, mcfg.collision_radius, mcfg.densify_m)
+    return M.line_collides(goal, obst, mcfg)
 
 
 def _score(planner: Any, rows: list[dict[str, Any]], mcfg: Any, seed: int) -> dict[str, float]:

@@ -66,7 +66,7 @@ def main() -> None:
         rows = [ds[i] for i in range(len(ds))]
         goal = np.stack([r["goal"] for r in rows])
         obst = [M.obstacle_band(r["points"], mcfg) for r in rows]
-        hits = M.collisions(M.straight_line(goal), obst, mcfg.collision_radius, mcfg.densify_m)
+        hits = M.line_collides(goal, obst, mcfg)
         keep = [r for r, h in zip(rows, hits, strict=True) if h][: args.samples]
         model_cfg = dict(cfg.model)
         if args.model == "drift":

@@ -148,15 +148,13 @@ def _node_xy(planner: Planner, batch: Batch) -> list[np.ndarray] | None:
     encode = getattr(planner, "encode", None)
     if not callable(encode):
         return None
-    frame_in = getattr(planner, "frame_in", None)
-    work, rot = frame_in(batch) if callable(frame_in) else (batch, None)
+    work, rot = planner.frame_in(batch)
     enc = encode(work)
     node_xyz = getattr(enc, "node_xyz", None)
     node_mask = getattr(enc, "node_mask", None)
     if node_xyz is None or node_mask is None:
         return None
-    if rot is not None:
-        node_xyz = planner.frame_out(node_xyz, rot)
+    node_xyz = planner.frame_out(node_xyz, rot)
     xyz, mask = node_xyz.cpu().numpy(), node_mask.cpu().numpy()
     return [x[m, :2] for x, m in zip(xyz, mask, strict=True)]
 

@@ -182,6 +182,14 @@ def straight_line(goal: np.ndarray, m: int = 16) -> np.ndarray:
     return np.asarray(goal, dtype=np.float64)[:, None, :] * s[None, :, None]
 
 
+def line_collides(
+    goal: np.ndarray, obstacles: Sequence[np.ndarray], cfg: MetricsConfig, m: int = 16
+) -> np.ndarray:
+    """(B,) bool: whether the straight line of ``m`` waypoints to each goal collides (as
+    for PCR). The split behind ``PCR_line_hits``, and the trainer's line-hit rows."""
+    return collisions(straight_line(goal, m), obstacles, cfg.collision_radius, cfg.densify_m)
+
+
 def against_straight_line(
     collided: np.ndarray,
     goal: np.ndarray,
@@ -198,7 +206,7 @@ def against_straight_line(
     where a part is empty.
     """
     cfg = cfg or MetricsConfig()
-    line = collisions(straight_line(goal, m), obstacles, cfg.collision_radius, cfg.densify_m)
+    line = line_collides(goal, obstacles, cfg, m)
     col = np.asarray(collided, dtype=bool)
 
     def pct(sel: np.ndarray) -> float | None:

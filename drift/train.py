@@ -151,7 +151,7 @@ def line_hit_weights(
         raise DataError(f"train.data.line_hit_share: {share} is not in (0, 1); use e.g. 0.8")
     rows = [ds[(i, 0)] for i in range(len(ds))]
     goal = np.stack([r["goal"] for r in rows]) if rows else np.zeros((0, 2), np.float32)
-    hit = M.collisions(M.straight_line(goal), [r["obstacles"] for r in rows], mcfg.collision_radius)
+    hit = M.line_collides(goal, [r["obstacles"] for r in rows], mcfg)
     frac = float(hit.mean()) if len(hit) else 0.0
     if frac in (0.0, 1.0):
         return None  # nothing to re-weight

@@ -62,6 +62,12 @@ class Refined(Planner):
         """The base planner's encoder call (the eval's node diagnostics), or None."""
         return getattr(self.base, "encode", None)
 
+    @property
+    def goal_frame(self) -> bool:
+        """The base planner's frame, so that :meth:`frame_in` feeds :attr:`encode` the
+        batch the base planner encodes."""
+        return self.base.goal_frame
+
     def sample(
         self,
         batch: Batch,

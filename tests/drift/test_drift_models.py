@@ -3,6 +3,7 @@ from __future__ import annotations
 import importlib.util
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pytest
 import torch
 
@@ -341,3 +342,30 @@ def test_goal_frame_planners_turn_with_the_scene(
         plans[frame] = (_turned({"traj": a}, yaw)["traj"], b)
     torch.testing.assert_close(plans[True][0], plans[True][1], rtol=1e-3, atol=1e-3)
     assert float((plans[False][0] - plans[False][1]).abs().max()) > 1e-2
+
+
+def test_refined_planner_reports_its_base_planners_nodes(
+    tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]
+) -> None:
+    """The eval's node diagnostics (encoder_visibility) of a refined goal-frame DRIFT: the
+    nodes its base planner encodes, turned back to the local frame, not the nodes of an
+    unturned batch."""
+    from drift.evaluate import _node_xy
+    from drift.models.reference import Refined
+    from drift.refine import RefineConfig
+
+    base = build_planner("drift", None, {**SMALL, "goal_frame": True}, load_stats(tiny_dataset))
+    base.eval()
+    with torch.no_grad():
+        want = _node_xy(base, tiny_batch)
+        got = _node_xy(Refined(base, RefineConfig()), tiny_batch)
+        work, rot = base.frame_in(tiny_batch)
+        enc = base.encode(work)
+    assert want is not None and got is not None
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_array_equal(w, g)
+    # and they are the goal-frame nodes turned back, which an unturned batch does not give
+    back = base.frame_out(enc.node_xyz, rot).numpy()
+    mask = enc.node_mask.numpy()
+    for w, b, m in zip(want, back, mask, strict=True):
+        np.testing.assert_allclose(w, b[m, :2], atol=1e-6)
