@@ -10,7 +10,7 @@ import typer
 from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info
 from pipeline.config import DEFAULT_PARAMS, from_section, section
 from pipeline.errors import InputNotFoundError
-from pipeline.executor import Task, executor_config, run_tasks
+from pipeline.executor import Task, available_cpus, executor_config, run_tasks
 from pipeline.io.extracted import extract_folders
 
 # what one bag's registration declares to Ray (peak RSS 0.6 GB on a 480 s default bag)
@@ -59,9 +59,14 @@ def register_cmd(
     folders = extract_folders(extract_root)
     for folder in folders:  # refuse before anything is written
         check_usable(folder, odometry)
+    ex = executor_config(params_path, executor, address)
+    # local: one bag at a time, its ICP matches take this process's CPUs; a Ray task keeps
+    # to the one CPU it declares. The poses are the same bytes either way.
+    threads = available_cpus() if ex.backend == "local" else 1
     tasks = [
         Task(folder.bag_id, register_bag, (folder, out, cfg, ground_truth),
-             {"force": force, "odometry": odometry}, cpus=1, memory_gb=REGISTER_MEMORY_GB)
+             {"force": force, "odometry": odometry, "threads": threads}, cpus=1,
+             memory_gb=REGISTER_MEMORY_GB)
         for folder in folders
     ]  # fmt: skip
 
@@ -78,7 +83,6 @@ def register_cmd(
             line += f"; ATE xy {name} {a['xy_rmse_m']:.3f} m"
         info(line)
 
-    ex = executor_config(params_path, executor, address)
     results = run_tasks(tasks, ex, description="register", on_result=done)
     reports: list[dict[str, Any]] = [report for report, _ in results]
     write_summary(out, reports, summary)

@@ -188,6 +188,7 @@ def register_bag(
     truth_dir: Path | None = None,
     force: bool = False,
     odometry: str = "wheel",
+    threads: int = 1,
 ) -> tuple[dict[str, Any], bool]:
     """Register one extract folder into ``out_root/<bag_id>/``.
 
@@ -240,7 +241,7 @@ def register_bag(
     source = np.empty(n, dtype=object)
     extrinsics: dict[str, np.ndarray] = {}
     use_icp = cfg.icp and lidar_track is None
-    icp = LocalMapIcp(cfg.icp_config(), seed=cfg.seed) if use_icp else None
+    icp = LocalMapIcp(cfg.icp_config(), seed=cfg.seed, threads=threads) if use_icp else None
     vmap = VoxelMap(cfg.map_voxel_m)
     deskewer = Deskewer.from_odom(odom) if cfg.deskew else None
     prev_odom: np.ndarray | None = None

@@ -129,19 +129,23 @@ def point_to_plane_icp(
     max_iterations: int,
     relative_fitness: float = 1e-6,
     relative_rmse: float = 1e-6,
+    threads: int = 1,
 ) -> IcpOutcome:
     """Open3D's ``registration_icp`` with ``TransformationEstimationPointToPlane``.
 
     Same loop and stopping rule: match each transformed source point to its nearest
     target point within ``max_correspondence_m``, solve the linearized point-to-plane
     step (J^T J x = -J^T r, x = [rx, ry, rz, tx, ty, tz], rotation Rz Ry Rx), stop when
-    fitness and RMSE change less than the relative thresholds. Deterministic.
+    fitness and RMSE change less than the relative thresholds. Deterministic: the
+    nearest-neighbour queries run in ``threads`` threads, each point's on its own.
     """
     n = src.shape[0]
 
     def match(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
         moved = np.einsum("ij,nj->ni", t[:3, :3], src) + t[:3, 3]
-        dist, nbr = target.tree.query(moved, k=1, distance_upper_bound=max_correspondence_m)
+        dist, nbr = target.tree.query(
+            moved, k=1, distance_upper_bound=max_correspondence_m, workers=threads
+        )
         ok = np.isfinite(dist)
         corr = np.stack([np.flatnonzero(ok), nbr[ok]], axis=1).astype(np.int64)
         k = corr.shape[0]
@@ -204,8 +208,9 @@ class LocalMapIcp:
     a keyframe is added, which keeps the per-scan cost to one ICP call.
     """
 
-    def __init__(self, cfg: IcpConfig, seed: int = 0) -> None:
+    def __init__(self, cfg: IcpConfig, seed: int = 0, threads: int = 1) -> None:
         self.cfg = cfg
+        self.threads = threads  # of the nearest-neighbour queries (the same result)
         self._frames: deque[np.ndarray] = deque(maxlen=cfg.local_map_keyframes)
         self._target: IcpTarget | None = None
         self._last_key: np.ndarray | None = None
@@ -227,8 +232,9 @@ class LocalMapIcp:
             if src.shape[0] > cfg.max_source_points:
                 src = src[self._subsample(src)]
             reg = point_to_plane_icp(
-                src, self._target, cfg.max_correspondence_m, guess, cfg.max_iterations
-            )
+                src, self._target, cfg.max_correspondence_m, guess, cfg.max_iterations,
+                threads=self.threads,
+            )  # fmt: skip
             pose = reg.transformation
             if cfg.fuse_odometry:
                 pose = self._fuse(src, guess, pose, reg.correspondence_set)
