@@ -79,11 +79,13 @@ def height_above_ground(xyz: np.ndarray, cell_m: float = 1.0, window_cells: int 
         return np.zeros(0)
     ij = np.floor(xyz[:, :2] / cell_m).astype(np.int64)
     ij -= ij.min(axis=0)
-    shape = tuple(int(v) for v in ij.max(axis=0) + 1)
-    lowest = np.full(shape, np.inf)
-    np.minimum.at(lowest, (ij[:, 0], ij[:, 1]), xyz[:, 2])
-    ground = minimum_filter(lowest, size=window_cells, mode="constant", cval=np.inf)
-    return np.asarray(xyz[:, 2] - ground[ij[:, 0], ij[:, 1]])
+    shape = (int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1)
+    # one flat cell index per point: ufunc.at on a 1-D index is much faster than on two
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    lowest = np.full(shape[0] * shape[1], np.inf)
+    np.minimum.at(lowest, flat, xyz[:, 2])
+    ground = minimum_filter(lowest.reshape(shape), size=window_cells, mode="constant", cval=np.inf)
+    return np.asarray(xyz[:, 2] - ground.reshape(-1)[flat])
 
 
 def obstacle_mask(xyz: np.ndarray, band: ObstacleBand) -> np.ndarray:

@@ -9,6 +9,7 @@ from rosbags.rosbag2 import Reader, ReaderError
 
 from pipeline.errors import BagFormatError
 from pipeline.io.readers.base import BagFormat, BagReader, RawMessage, Topic
+from pipeline.io.readers.mcap_file import McapFileReader
 from pipeline.io.readers.types import IDL, KNOWN_ENCODINGS, MSG
 
 if TYPE_CHECKING:
@@ -28,6 +29,12 @@ def _format_error(path: Path, err: BaseException) -> BagFormatError:
             f"{path}: unknown serialization format ({text}); only ros1 and cdr logs can be "
             "read; re-record the bag with the default (cdr) serialization"
         )
+    if "malformed" in text:
+        return BagFormatError(
+            f"{path}: cannot read the ROS2 bag ({text}): its sqlite3 storage is truncated or "
+            "corrupt, and sqlite cannot read a damaged file; recover the readable rows with "
+            "'sqlite3 BAG.db3 .recover | sqlite3 RECOVERED.db3', or re-copy the bag"
+        )
     return BagFormatError(
         f"{path}: cannot read the ROS2 bag ({text}); it may be truncated or its "
         f"{METADATA} may not match its files: re-copy the bag or run 'ros2 bag reindex'"
@@ -41,11 +48,13 @@ class Rosbag2Reader(BagReader):
 
     def __init__(self, path: Path, types: TypeRegistry) -> None:
         super().__init__(path, types)
+        self._mcaps: list[McapFileReader] = []
         try:
             self._reader = Reader(path)
             self._reader.open()
         except Exception as err:  # yaml, sqlite3, mcap and rosbags errors all mean "unreadable"
-            raise _format_error(path, err) from err
+            self._open_mcaps(err)
+            return
         topics: dict[str, Topic] = {}
         for conn in self._reader.connections:
             enc = (
@@ -61,6 +70,40 @@ class Rosbag2Reader(BagReader):
             topics[conn.topic] = Topic(conn.topic, conn.msgtype, count, enc)
         self._topics = topics
 
+    def _open_mcaps(self, err: BaseException) -> None:
+        """rosbags cannot open the bag: mcap storage files are streamed one by one instead,
+        each yielding its readable prefix (a file cut short has no summary or end magic,
+        which rosbags needs). sqlite3 storage has no such fallback."""
+        files = (
+            sorted(p for p in self.path.iterdir() if p.suffix == ".mcap")
+            if self.path.is_dir()
+            else []
+        )
+        if not files:
+            raise _format_error(self.path, err) from err
+        try:
+            self._mcaps = [McapFileReader(f, self.types) for f in files]
+        except BagFormatError as mcap_err:
+            raise _format_error(self.path, err) from mcap_err
+        topics: dict[str, Topic] = {}
+        for m in self._mcaps:
+            for name, t in m.topics.items():
+                if t.encoding not in KNOWN_ENCODINGS:
+                    raise _format_error(
+                        self.path, ReaderError(f"Serialization format {t.encoding!r}")
+                    )
+                prev = topics.get(name)
+                topics[name] = Topic(
+                    name, t.msgtype, t.msgcount + (prev.msgcount if prev else 0), t.encoding
+                )
+        if not any(t.msgcount for t in topics.values()):
+            raise _format_error(self.path, err) from err
+        self._topics = topics
+        self.warnings.append(
+            f"rosbags cannot open the ROS2 bag ({str(err) or type(err).__name__}): its "
+            f"{len(files)} mcap storage file(s) were streamed one by one instead"
+        )
+
     @property
     def topics(self) -> dict[str, Topic]:
         return self._topics
@@ -72,10 +115,22 @@ class Rosbag2Reader(BagReader):
         return [self.path / METADATA, *files]
 
     def messages(self, topics: Collection[str] | None = None) -> Generator[RawMessage, None, None]:
+        if self._mcaps:
+            for m in self._mcaps:
+                yield from m.messages(topics)
+                self.warnings.extend(w for w in m.warnings if w not in self.warnings)
+            return
+        n = 0
         try:
-            yield from self._messages(topics)
+            for msg in self._messages(topics):
+                yield msg
+                n += 1
         except Exception as err:  # sqlite3/mcap/rosbags errors on damaged storage
-            raise _format_error(self.path, err) from err
+            if n:
+                raise _format_error(self.path, err) from err
+            # rosbags reads an mcap file's summary first, and a cut file has none
+            self._open_mcaps(err)
+            yield from self.messages(topics)
 
     def _messages(self, topics: Collection[str] | None) -> Generator[RawMessage, None, None]:
         storages = getattr(self._reader.storage, "storages", None)
@@ -95,4 +150,5 @@ class Rosbag2Reader(BagReader):
                     yield RawMessage(conn.topic, stamp, data)
 
     def close(self) -> None:
-        self._reader.close()
+        if not self._mcaps:
+            self._reader.close()

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from io_bags import LIDAR, ODOM, REAL, Drive, cloud_points, write_mcap, write_ros1
+from io_bags import LIDAR, ODOM, REAL, Drive, cloud_points, write_mcap, write_ros1, write_ros2
 
 from pipeline.errors import BagFormatError, MissingDataError, PipelineError
 from pipeline.io.extract import ExtractConfig, extract_bag
@@ -220,6 +220,45 @@ def test_truncated_mcap_extracts_prefix(tmp_path: Path) -> None:
     res = extract_bag(cut, tmp_path / "out", ExtractConfig())
     assert 0 < res.manifest["extracted"]["scans"] <= 6
     assert any("truncated" in w for w in res.manifest["warnings"])
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros1-lz4", "ros2-mcap"])
+def test_truncated_bags_extract_their_readable_prefix(kind: str, tmp_path: Path) -> None:
+    """A ROS1 bag (plain or lz4 chunks) or a ROS2 bag with mcap storage, cut at 70 %:
+    the scans before the cut are extracted, and the manifest says what was lost."""
+    drive = Drive(n_scans=400, points=150, n_odom=400)
+    if kind.startswith("ros1"):
+        src = write_ros1(tmp_path / "full.bag", drive, "lz4" if kind == "ros1-lz4" else None)
+        cut = tmp_path / "cut.bag"
+        cut.write_bytes(src.read_bytes()[: int(src.stat().st_size * 0.7)])
+    else:
+        src = write_ros2(tmp_path / "full", drive, "mcap")
+        cut = tmp_path / "cut"
+        shutil.copytree(src, cut)
+        storage = next(p for p in cut.iterdir() if p.suffix == ".mcap")
+        storage.write_bytes(storage.read_bytes()[: int(storage.stat().st_size * 0.7)])
+    res = extract_bag(cut, tmp_path / "out", ExtractConfig())
+    scans = res.manifest["extracted"]["scans"]
+    assert 0.3 * drive.n_scans < scans < drive.n_scans
+    assert any("readable prefix" in w for w in res.manifest["warnings"])
+    # the scans that came out are the whole bag's first ones, point for point
+    folder = ExtractFolder(res.out_dir)
+    for scan in folder.iter_scans():
+        want = cloud_points(scan.index, drive)[drive.n_nan :]
+        np.testing.assert_array_equal(scan.xyz[:, 0], want["x"])
+        np.testing.assert_array_equal(scan.xyz[:, 2], want["z"])
+        if scan.index >= 3:
+            break
+
+
+def test_truncated_ros2_sqlite3_bag_names_the_recovery(tmp_path: Path) -> None:
+    src = write_ros2(tmp_path / "full", Drive(n_scans=40), "sqlite3")
+    cut = tmp_path / "cut"
+    shutil.copytree(src, cut)
+    db = next(p for p in cut.iterdir() if p.suffix == ".db3")
+    db.write_bytes(db.read_bytes()[: db.stat().st_size // 2])
+    with pytest.raises(BagFormatError, match=r"cut: cannot read the ROS2 bag.*\.recover"):
+        extract_bag(cut, tmp_path / "out", ExtractConfig())
 
 
 @pytest.fixture(scope="module")

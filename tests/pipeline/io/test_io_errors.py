@@ -113,12 +113,13 @@ def test_resolve_bags_errors(tmp_path: Path) -> None:
     assert resolve_bags([], {"bags": str(REAL / "rosbagjs-fixtures" / "example*.bag")}, p)
 
 
-def test_a_ros1_index_that_trips_an_assertion_is_a_format_error(
+def test_a_ros1_index_that_trips_an_assertion_falls_back_to_reading_front_to_back(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """rosbags asserts on some damaged index records (``assert size == count * 12``);
-    bench/fuzz.py hit it with a repeated block in three ROS1 bags. It is exit 4 with the
-    bag named, not a traceback."""
+    bench/fuzz.py hit it with a repeated block in three ROS1 bags. The bag is then read
+    record by record, with a warning that names the failure; with its records damaged
+    too, it is exit 4 with the bag named, not a traceback."""
     import rosbags.rosbag1
 
     def damaged(self: object) -> None:
@@ -127,6 +128,12 @@ def test_a_ros1_index_that_trips_an_assertion_is_a_format_error(
     bag = tmp_path / "x.bag"
     shutil.copyfile(REAL / "rosbagjs-fixtures" / "example-lz4.bag", bag)
     monkeypatch.setattr(rosbags.rosbag1.Reader, "open", damaged)
+    with open_bag(bag) as r:
+        assert sum(1 for _ in r.messages()) == 8647
+        assert any("AssertionError" in w and "front to back" in w for w in r.warnings)
+    data = bytearray(bag.read_bytes())
+    data[13:60] = b"\xff" * 47  # the bag header record, past the magic line
+    bag.write_bytes(bytes(data))
     with pytest.raises(
         BagFormatError, match=r"x\.bag: cannot read the ROS1 bag \(AssertionError\)"
     ):

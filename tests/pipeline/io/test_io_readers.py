@@ -206,10 +206,30 @@ def test_truncated_mcap_yields_prefix_with_warning(tmp_path: Path) -> None:
         assert any("truncated or corrupt" in w for w in r.warnings)
 
 
-def test_truncated_ros1_bag_is_a_format_error(tmp_path: Path) -> None:
+def test_truncated_ros1_bag_yields_its_readable_prefix(tmp_path: Path) -> None:
+    """A real ROS1 bag cut short has no index: it is read front to back, and every message
+    before the cut comes out (more for a later cut), each one of the whole bag's."""
+    src = (REAL / "rosbagjs-fixtures" / "example.bag").read_bytes()
+    with open_bag(REAL / "rosbagjs-fixtures" / "example.bag") as r:
+        whole = {(m.topic, m.log_time_ns, bytes(m.data)) for m in r.messages()}
+    assert len(whole) == 8647
+    got = []
+    for frac in (0.3, 0.5, 0.8):
+        cut = tmp_path / f"cut{frac}.bag"
+        cut.write_bytes(src[: int(len(src) * frac)])
+        with open_bag(cut) as r:
+            msgs = [(m.topic, m.log_time_ns, bytes(m.data)) for m in r.messages()]
+            assert sum(t.msgcount for t in r.topics.values()) == len(msgs)
+            assert any("readable prefix" in w and "index" in w for w in r.warnings)
+        assert set(msgs) <= whole
+        got.append(len(msgs))
+    assert 0 < got[0] < got[1] < got[2] < len(whole)
+
+
+def test_ros1_bag_cut_before_its_first_message_is_a_format_error(tmp_path: Path) -> None:
     src = (REAL / "rosbagjs-fixtures" / "example.bag").read_bytes()
     cut = tmp_path / "cut.bag"
-    cut.write_bytes(src[: len(src) // 2])
+    cut.write_bytes(src[:200])
     with (
         pytest.raises(BagFormatError, match=r"cut\.bag: cannot read the ROS1 bag.*reindex"),
         open_bag(cut) as r,
