@@ -513,7 +513,12 @@ def _stream(
         lidar_record["decoded"] = decoder.record()
     return {
         "lidar": lidar_record,
-        "motion": {**_choice_dict(motion), "source": odom_source},
+        "motion": {
+            **_choice_dict(motion),
+            "source": odom_source,
+            # TF: the frames the motion was composed over (two for a direct edge)
+            **({"tf_chain": tf.chain} if motion.kind == "tf" and tf.chain else {}),
+        },
         "message_counts_read": counters.read,
         "extracted": {"scans": writer.count, "odom": odom_count, "tf_static": len(static)},
         "points": {
