@@ -2,7 +2,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli import app
@@ -14,7 +13,6 @@ SICK = REAL / "sick_scan_xd-rms-lms" / "rms_1xxx_lms_1xx_movement_off.bag"
 runner = CliRunner()
 
 
-@pytest.mark.skipif(not SICK.is_file(), reason="real test logs not present")
 def test_sick_bag_without_motion_is_refused_by_register_and_map(tmp_path: Path) -> None:
     extract = tmp_path / "extract"
     r = runner.invoke(app, ["extract", str(SICK), "--out", str(extract)])

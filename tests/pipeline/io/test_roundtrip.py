@@ -9,10 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.io.extract import ExtractConfig, extract_bag
-
-sim = pytest.importorskip(
-    "pipeline.sim.api", reason="the simulator (pipeline.sim.api) is not there yet"
-)
+from pipeline.sim import api as sim
 
 
 @pytest.fixture(scope="session")

@@ -292,7 +292,6 @@ def test_cli_refuses_all_empty_scans(tmp_path: Path) -> None:
     assert not (tmp_path / "labels" / w.bag_id).exists()
 
 
-@pytest.mark.skipif(not SICK.is_file(), reason="shared real logs not present")
 def test_cli_refuses_the_real_sick_bag_without_motion(tmp_path: Path) -> None:
     res = invoke("extract", str(SICK), "--out", str(tmp_path / "extract"))
     assert res.exit_code == 0, res.stderr

@@ -112,7 +112,6 @@ def _read_real_pcd() -> np.ndarray:
     return np.frombuffer(body[: n * dtype.itemsize], dtype=dtype)
 
 
-@pytest.mark.skipif(not REAL_PCD.exists(), reason="real VLP-16 scan not available")
 def test_simulated_scan_structure_matches_the_real_vlp16() -> None:
     real = _read_real_pcd()
     channels, per_ring = np.unique(real["channel"], return_counts=True)
