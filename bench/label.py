@@ -201,13 +201,23 @@ class Timed:
             astar_mod.GridSearch.paths_to = self._orig  # type: ignore[method-assign]
 
 
+def label_params(params: Path) -> tuple[LabelConfig, SplitConfig, Any]:
+    """The label and split sections of ``params`` and the sample clouds' spec (shard crop and
+    voxel, metrics obstacle band), as the label stage builds them."""
+    from pipeline.config import from_section, section
+    from pipeline.labelling.clouds import CloudSpec
+
+    return (
+        from_section(LabelConfig, section("label", params)),
+        from_section(SplitConfig, section("split", params)),
+        CloudSpec.from_params(params),
+    )
+
+
 def load_bag(root: Path, params: Path, bag: str | None) -> dict[str, Any]:
     """The DAG's labelling inputs for one bag under ``root`` (extract/register/map)."""
-    from pipeline.config import from_section, section
-    from pipeline.geometry.obstacles import Clearance
     from pipeline.io.extracted import ExtractFolder
     from pipeline.labelling.anchors import select_anchors
-    from pipeline.labelling.clouds import CloudSpec
     from pipeline.labelling.inputs import load_poses
     from pipeline.labelling.labeller import OCCUPANCY, _clearance
     from pipeline.labelling.repair import anchor_obstacles
@@ -216,14 +226,7 @@ def load_bag(root: Path, params: Path, bag: str | None) -> dict[str, Any]:
     folders = sorted(p for p in (root / "extract").iterdir() if (p / "manifest.json").is_file())
     folder = next(f for f in folders if bag is None or f.name == bag)
     ef = ExtractFolder(folder)
-    cfg = from_section(LabelConfig, section("label", params))
-    split_cfg = from_section(SplitConfig, section("split", params))
-    shard = section("shard", params)
-    spec = CloudSpec(
-        crop_radius_m=float(shard.get("crop_radius_m", CloudSpec.crop_radius_m)),
-        voxel_m=float(shard.get("voxel_m", CloudSpec.voxel_m)),
-        clearance=Clearance.from_metrics(section("metrics", params)),
-    )
+    cfg, split_cfg, spec = label_params(params)
     poses = load_poses(root / "register" / folder.name, len(ef.scan_stamps))
     anchors = select_anchors(str(folder), ef.scan_stamps, ef.scan_n_points, ef.odom(), poses, cfg)
     occ = OccupancyMap.load(root / "map" / folder.name / OCCUPANCY)
@@ -248,20 +251,10 @@ def time_stage(root: Path, params: Path, bag: str, threads: int) -> dict[str, An
     """The label stage's whole work for one bag (``label_bag`` into a temporary folder)."""
     import tempfile
 
-    from pipeline.config import from_section, section
-    from pipeline.geometry.obstacles import Clearance
     from pipeline.io.extracted import ExtractFolder
-    from pipeline.labelling.clouds import CloudSpec
     from pipeline.labelling.labeller import label_bag
 
-    cfg = from_section(LabelConfig, section("label", params))
-    split_cfg = from_section(SplitConfig, section("split", params))
-    shard = section("shard", params)
-    spec = CloudSpec(
-        crop_radius_m=float(shard.get("crop_radius_m", CloudSpec.crop_radius_m)),
-        voxel_m=float(shard.get("voxel_m", CloudSpec.voxel_m)),
-        clearance=Clearance.from_metrics(section("metrics", params)),
-    )
+    cfg, split_cfg, spec = label_params(params)
     ef = ExtractFolder(root / "extract" / bag)
     with tempfile.TemporaryDirectory(prefix="bench-label-") as tmp:
         t = time.perf_counter()

@@ -32,6 +32,7 @@ from pipeline.io.extracted import SCANS
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
+    from pathlib import Path
 
     from pipeline.io.extracted import ExtractFolder
     from pipeline.labelling.inputs import Poses
@@ -52,6 +53,18 @@ class CloudSpec:
     crop_radius_m: float = 30.0
     voxel_m: float = 0.1
     clearance: Clearance = field(default_factory=Clearance)
+
+    @classmethod
+    def from_params(cls, params: Path | None) -> CloudSpec:
+        """From a params file's ``shard`` (crop, voxel) and ``metrics`` (band) sections."""
+        from pipeline.config import section
+
+        shard = section("shard", params)
+        return cls(
+            crop_radius_m=float(shard.get("crop_radius_m", cls.crop_radius_m)),
+            voxel_m=float(shard.get("voxel_m", cls.voxel_m)),
+            clearance=Clearance.from_metrics(section("metrics", params)),
+        )
 
 
 # keys are packed into one int64: 21 bits per axis (+-1M voxels, +-100 km at 0.1 m)

@@ -13,7 +13,6 @@ from pipeline.atomic import params_hash, write_json
 from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, progress
 from pipeline.config import from_section, section
 from pipeline.executor import ExecutorConfig, Task, available_cpus, executor_config, run_tasks
-from pipeline.geometry.obstacles import Clearance
 from pipeline.io.extracted import extract_folders
 from pipeline.labelling.clouds import CloudSpec
 from pipeline.labelling.config import LabelConfig, SplitConfig
@@ -159,12 +158,7 @@ def label_cmd(
     split_cfg = from_section(SplitConfig, section("split", params), by=split_by)
     clouds = None
     if cfg.scan_obstacles:
-        shard = section("shard", params)
-        clouds = CloudSpec(
-            crop_radius_m=float(shard.get("crop_radius_m", CloudSpec.crop_radius_m)),
-            voxel_m=float(shard.get("voxel_m", CloudSpec.voxel_m)),
-            clearance=Clearance.from_metrics(section("metrics", params)),
-        )
+        clouds = CloudSpec.from_params(params)
     result = run_label(
         extract_root,
         register,

@@ -71,26 +71,14 @@ def _fields(blob: bytes) -> dict[str, bytes]:
     return out
 
 
-def _block(src: BinaryIO | memoryview, pos: int | None = None) -> tuple[bytes, int]:
-    """One length-prefixed block from a file (at its position) or a buffer (at ``pos``)."""
-    if isinstance(src, memoryview):
-        assert pos is not None
-        if pos + 4 > len(src):
-            raise ScanError("a block length is cut off")
-        (size,) = struct.unpack_from("<I", src, pos)
-        if size > _MAX_BLOCK or pos + 4 + size > len(src):
-            raise ScanError("a block is cut off")
-        return bytes(src[pos + 4 : pos + 4 + size]), pos + 4 + size
-    head = src.read(4)
-    if len(head) < 4:
+def _block(buf: memoryview, pos: int) -> tuple[bytes, int]:
+    """The length-prefixed block of a decompressed chunk at ``pos``, and the next position."""
+    if pos + 4 > len(buf):
         raise ScanError("a block length is cut off")
-    (size,) = struct.unpack("<I", head)
-    if size > _MAX_BLOCK:
-        raise ScanError(f"a block claims {size} bytes")
-    data = src.read(size)
-    if len(data) < size:
-        raise ScanError(f"a block is cut off after {len(data)} of {size} bytes")
-    return data, 0
+    (size,) = struct.unpack_from("<I", buf, pos)
+    if size > _MAX_BLOCK or pos + 4 + size > len(buf):
+        raise ScanError("a block is cut off")
+    return bytes(buf[pos + 4 : pos + 4 + size]), pos + 4 + size
 
 
 def _file_block(src: BinaryIO, partial: bool) -> tuple[bytes, bool]:
@@ -196,7 +184,7 @@ class Rosbag1Scan:
                     return  # the end of the file, between records
                 fh.seek(at)
                 try:
-                    header, _ = _block(fh)
+                    header, _ = _file_block(fh, partial=False)
                     h = _fields(header)
                     op = _op(h)
                     # a chunk cut short still holds the records before the cut
