@@ -30,7 +30,7 @@ stages:
   register:
     cmd: >-
       drift-data register extract --out register --ground-truth data/sim/truth
-      --summary reports/pipeline/register.json --params params.yaml
+      --report reports/pipeline/register.json --params params.yaml
     deps:
       - extract
       - pipeline/geometry
@@ -46,7 +46,7 @@ stages:
   map:
     cmd: >-
       drift-data map register --extract extract --out map --ground-truth data/sim/truth
-      --summary reports/pipeline/map.json --params params.yaml
+      --report reports/pipeline/map.json --params params.yaml
     deps:
       - extract
       - register
@@ -115,7 +115,7 @@ stages:
 
   filter-challenge:
     cmd: >-
-      drift-data filter-challenge dataset --no-update-info --report-dir reports/challenge
+      drift-data filter-challenge dataset --no-update-info --report reports/challenge/challenge.json
       --params params.yaml
     deps:
       - dataset/test

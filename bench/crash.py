@@ -42,8 +42,8 @@ BIN = Path(sys.executable).parent
 ENV = {**os.environ, "DRIFT_NO_PROGRESS": "1", "COLUMNS": "300"}
 DATA_STAGES = {
     "extract": "extract sim/world_000.mcap --out {out}",
-    "register": "register ref/extract --out {out} --summary {report}",
-    "map": "map ref/register --extract ref/extract --out {out} --summary {report}",
+    "register": "register ref/extract --out {out} --report {report}",
+    "map": "map ref/register --extract ref/extract --out {out} --report {report}",
     "label": "label ref/extract --register ref/register --map ref/map --out {out} "
     "--report {report}",
     "shard": "shard ref/label --extract ref/extract --register ref/register --map ref/map "

@@ -44,9 +44,9 @@ def _cmd(stage: str, d: str) -> list[str]:
     return {
         "extract": ["extract", "--out", f"{d}/extract"],  # the bags: of params.yaml
         "register": ["register", f"{d}/extract", "--out", f"{d}/register",
-                     "--summary", f"{d}/reports/register.json"],
+                     "--report", f"{d}/reports/register.json"],
         "map": ["map", f"{d}/register", "--extract", f"{d}/extract", "--out", f"{d}/map",
-                "--summary", f"{d}/reports/map.json"],
+                "--report", f"{d}/reports/map.json"],
         "label": ["label", f"{d}/extract", "--register", f"{d}/register", "--map", f"{d}/map",
                   "--out", f"{d}/labels", "--report", f"{d}/reports/label.json"],
         "shard": ["shard", f"{d}/labels", "--extract", f"{d}/extract", "--register",

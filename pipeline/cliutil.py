@@ -118,6 +118,19 @@ def fail(message: str, code: int) -> typer.Exit:
     return typer.Exit(code)
 
 
+def renamed_flag(new_value: Any, old_value: Any, old: str, new: str) -> Any:
+    """The value of a flag that was renamed: ``new`` wins, ``old`` still works with a warning.
+
+    Both flags given with different values is a usage error (exit 2).
+    """
+    if old_value is None:
+        return new_value
+    if new_value is not None and new_value != old_value:
+        raise fail(f"{old} and {new} are the same flag ({old} is the old name); pass {new} only", 2)
+    warn(f"{old} is now {new}; the old name still works but will go")
+    return old_value
+
+
 def handle_errors(func: F) -> F:
     """Turn PipelineError (and schema version errors) into one stderr line + exit code."""
 

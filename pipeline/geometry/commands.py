@@ -7,7 +7,7 @@ from typing import Any
 
 import typer
 
-from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, renamed_flag
 from pipeline.config import DEFAULT_PARAMS, from_section, section
 from pipeline.errors import InputNotFoundError
 from pipeline.executor import Task, available_cpus, executor_config, run_tasks
@@ -36,9 +36,10 @@ def register_cmd(
         "the scans, for logs without odometry (written as lidar_odom.parquet for map and "
         "label).",
     ),
-    summary: Path | None = typer.Option(
-        None, "--summary", help="Where to write the summary JSON (default OUT/summary.json)."
+    report: Path | None = typer.Option(
+        None, "--report", help="Where to write the run's JSON report (default OUT/summary.json)."
     ),
+    summary: Path | None = typer.Option(None, "--summary", hidden=True),
     force: bool = typer.Option(False, "--force", help="Recompute even if inputs are unchanged."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
     executor: str | None = EXECUTOR_OPTION,
@@ -46,6 +47,8 @@ def register_cmd(
 ) -> None:
     """Pose per scan from odometry (+ ICP), map.pcd, report.json and summary.json."""
     from pipeline.geometry.register import RegisterConfig, check_usable, register_bag, write_summary
+
+    summary = renamed_flag(report, summary, "--summary", "--report")
 
     # a missing default params.yaml means all defaults; a missing --params FILE is an error
     params_path = None if params == DEFAULT_PARAMS else params

@@ -7,7 +7,7 @@ from typing import Any
 
 import typer
 
-from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, renamed_flag
 from pipeline.config import DEFAULT_PARAMS, from_section, section
 from pipeline.errors import InputNotFoundError
 from pipeline.executor import Task, executor_config, run_tasks
@@ -31,9 +31,10 @@ def map_cmd(
         "--ground-truth",
         help="Folder of <source stem>.occupancy.npz true layouts; adds precision/recall.",
     ),
-    summary: Path | None = typer.Option(
-        None, "--summary", help="Where to write the summary JSON (default OUT/summary.json)."
+    report: Path | None = typer.Option(
+        None, "--report", help="Where to write the run's JSON report (default OUT/summary.json)."
     ),
+    summary: Path | None = typer.Option(None, "--summary", hidden=True),
     force: bool = typer.Option(False, "--force", help="Recompute even if inputs are unchanged."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
     executor: str | None = EXECUTOR_OPTION,
@@ -41,6 +42,8 @@ def map_cmd(
 ) -> None:
     """Occupancy (npz, map_server pgm+yaml, png), report.json and summary.json."""
     from pipeline.grids.mapping import MapConfig, build_map, check_inputs, write_summary
+
+    summary = renamed_flag(report, summary, "--summary", "--report")
 
     # a missing default params.yaml means all defaults; a missing --params FILE is an error
     cfg = from_section(MapConfig, section("map", None if params == DEFAULT_PARAMS else params))

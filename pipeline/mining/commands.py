@@ -7,6 +7,7 @@ writer and info of :mod:`pipeline.shards`, which sit above mining.
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ import pyarrow as pa
 import typer
 
 from pipeline.atomic import atomic_dir, write_json, write_table
-from pipeline.cliutil import fail, handle_errors, info
+from pipeline.cliutil import fail, handle_errors, info, renamed_flag
 from pipeline.config import from_section, section
 from pipeline.mining.metrics import METRICS, ChallengeThresholds, Mode
 from pipeline.mining.report import REPORT_JSON, write_report
@@ -27,7 +28,7 @@ from pipeline.shards.writer import ShardWriter
 from pipeline.tools import dataset as ds
 from schemas import schema_metadata, spec
 
-DEFAULT_REPORT_DIR = Path("reports/challenge")
+DEFAULT_REPORT = Path("reports/challenge") / REPORT_JSON
 _MB = 1024 * 1024
 
 
@@ -57,10 +58,17 @@ def _write_subset(root: Path, table: pa.Table, max_bytes: int) -> tuple[list[str
     return [f"{CHALLENGE}/{n}" for n in names], size
 
 
+class SourceSplit(StrEnum):
+    """The splits the challenge subset can be mined from."""
+
+    TRAIN = "train"
+    TEST = "test"
+
+
 def filter_challenge(
     dataset: Path,
     th: ChallengeThresholds,
-    report_dir: Path,
+    report: Path,
     *,
     max_shard_mb: float = DEFAULT_MAX_SHARD_MB,
     update_info: bool = True,
@@ -96,7 +104,7 @@ def filter_challenge(
         "shards": shards,
     }
     write_json(root / CHALLENGE / ds.SUBSET_RECORD, record)
-    write_report(report_dir, summary, values)
+    write_report(report, summary, values)
 
     if meta is not None:
         meta.counts[CHALLENGE] = summary["subset_size"]
@@ -112,7 +120,7 @@ def filter_challenge(
 @handle_errors
 def filter_challenge_cmd(
     dataset: Path = typer.Argument(Path("dataset"), help="Dataset folder (meta/, train/, test/)."),
-    split: str | None = typer.Option(None, "--split", help="Split to mine (params: test)."),
+    split: SourceSplit | None = typer.Option(None, "--split", help="Split to mine (params: test)."),
     mode: Mode | None = typer.Option(None, "--mode", help="Combine criteria (params: any)."),
     width_m: float | None = typer.Option(None, "--width-m", help="Flag width below (m)."),
     clutter: float | None = typer.Option(None, "--clutter", help="Flag clutter above."),
@@ -122,7 +130,12 @@ def filter_challenge_cmd(
     length_ratio: float | None = typer.Option(
         None, "--length-ratio", help="Flag expert/A* length ratio above."
     ),
-    report_dir: Path = typer.Option(DEFAULT_REPORT_DIR, "--report-dir", help="Report folder."),
+    report: Path | None = typer.Option(
+        None,
+        "--report",
+        help=f"The JSON report; its markdown and histograms go beside it ({DEFAULT_REPORT}).",
+    ),
+    report_dir: Path | None = typer.Option(None, "--report-dir", hidden=True),
     update_info: bool = typer.Option(
         True,
         "--update-info/--no-update-info",
@@ -134,10 +147,13 @@ def filter_challenge_cmd(
     ),
 ) -> None:
     """Write DATASET/challenge/: the samples of --split that meet the thresholds, and a report."""
+    old = None if report_dir is None else report_dir / REPORT_JSON
+    report = renamed_flag(report, old, "--report-dir DIR", "--report DIR/challenge.json")
+    report = DEFAULT_REPORT if report is None else report
     th = from_section(
         ChallengeThresholds,
         section("challenge", params),
-        split=split,
+        split=split.value if split is not None else None,
         mode=mode.value if mode is not None else None,
         width_m=width_m,
         clutter=clutter,
@@ -148,12 +164,12 @@ def filter_challenge_cmd(
         raise fail("--split challenge would mine the subset out of itself; use test or train", 2)
     shard_cfg = from_section(ShardConfig, section("shard", params))
     summary = filter_challenge(
-        dataset, th, report_dir, max_shard_mb=shard_cfg.max_shard_mb, update_info=update_info
+        dataset, th, report, max_shard_mb=shard_cfg.max_shard_mb, update_info=update_info
     )
     per = ", ".join(f"{m} {c['count']}" for m, c in summary["criteria"].items())
     info(
         f"challenge: {summary['subset_size']} of {summary['split_size']} {th.split} samples "
-        f"(mode {th.mode}; {per}); report in {report_dir / REPORT_JSON}"
+        f"(mode {th.mode}; {per}); report in {report}"
     )
 
 

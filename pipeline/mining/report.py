@@ -70,14 +70,15 @@ def markdown(summary: dict[str, Any], histograms: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(report_dir: Path, summary: dict[str, Any], values: dict[str, np.ndarray]) -> None:
-    """Write ``challenge.json``, ``challenge_report.md`` and one histogram per metric."""
+def write_report(report: Path, summary: dict[str, Any], values: dict[str, np.ndarray]) -> None:
+    """Write the JSON ``report``, and beside it the markdown and one histogram per metric."""
+    folder = report.parent
     histograms: dict[str, str] = {}
     for c in CRITERIA:
         name = HIST_TEMPLATE.format(metric=c.metric)
         thr = float(summary["criteria"][c.metric]["threshold"])
         png = histogram_png(c.metric, values.get(c.metric, np.empty(0)), thr, c.op)
-        write_bytes(report_dir / name, png)
+        write_bytes(folder / name, png)
         histograms[c.metric] = name
-    write_text(report_dir / REPORT_MD, markdown(summary, histograms))
-    write_json(report_dir / REPORT_JSON, summary)
+    write_text(folder / REPORT_MD, markdown(summary, histograms))
+    write_json(report, summary)

@@ -3,7 +3,7 @@
 Data files are everything under the stage folders (extract/, register/, map/, labels/,
 dataset/): Parquet tables, map.pcd, occupancy grids and images, the per-bag report.json
 files (read by later stages; they hold no timings) and the dataset's meta/*.json. The
-summaries and reports (``--summary`` / ``--report``, here under reports/) carry wall-clock
+summaries and reports (``--report``, here under reports/) carry wall-clock
 timings and are not compared.
 """
 
@@ -51,14 +51,14 @@ def _chain(work: Path, root: str, bag: Path, params: Path, env: dict[str, str]) 
     _run(
         [
             "register", f"{r}/extract", "--out", f"{r}/register",
-            "--summary", f"{r}/reports/register.json", *p,
+            "--report", f"{r}/reports/register.json", *p,
         ],
         work, env,
     )  # fmt: skip
     _run(
         [
             "map", f"{r}/register", "--extract", f"{r}/extract", "--out", f"{r}/map",
-            "--summary", f"{r}/reports/map.json", *p,
+            "--report", f"{r}/reports/map.json", *p,
         ],
         work, env,
     )  # fmt: skip

@@ -63,7 +63,7 @@ def test_ray_gives_the_local_bytes_for_extract_and_register(
     for backend in ("local", "ray"):
         for stage, args in (
             ("extract", ["extract", "--out", "extract"]),
-            ("register", ["register", "extract", "--out", "register", "--summary", "reg.json"]),
+            ("register", ["register", "extract", "--out", "register", "--report", "reg.json"]),
         ):
             done = _run([*args, "--executor", backend], root, env)
             assert done.returncode == 0, done.stderr

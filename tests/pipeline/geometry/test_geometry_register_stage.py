@@ -170,10 +170,15 @@ def test_register_cli_skips_unchanged_and_recomputes_on_change(
         == 0.05
     )
     forced = runner.invoke(
-        app, [*args, "--params", str(params), "--force", "--summary", str(tmp_path / "m.json")]
+        app, [*args, "--params", str(params), "--force", "--report", str(tmp_path / "m.json")]
     )
     assert forced.exit_code == 0 and "unchanged" not in forced.stderr
     assert folder.name in json.loads((tmp_path / "m.json").read_text())["bags"]
+    # the old flag name still works, with a warning that names the new one
+    old = runner.invoke(app, [*args, "--summary", str(tmp_path / "old.json")])
+    assert old.exit_code == 0, old.output
+    assert "--summary is now --report" in old.stderr
+    assert folder.name in json.loads((tmp_path / "old.json").read_text())["bags"]
 
 
 def test_register_cli_missing_params_file(

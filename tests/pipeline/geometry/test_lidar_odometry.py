@@ -59,7 +59,7 @@ def test_a_drive_without_odometry_goes_through_the_chain(no_odometry: Path) -> N
             str(root / "sim" / "truth")]  # fmt: skip
     digests = []
     for out in ("reg", "reg2"):
-        r = runner.invoke(app, [*args, "--out", str(root / out), "--summary", str(root / "s.json")])
+        r = runner.invoke(app, [*args, "--out", str(root / out), "--report", str(root / "s.json")])
         assert r.exit_code == 0, r.stderr
         digests.append(
             {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (root / out).glob("*/*")}

@@ -46,7 +46,9 @@ def run(*args: str) -> Result:
 
 def test_report_agrees_with_a_direct_count(dataset: Path, tmp_path: Path) -> None:
     report = tmp_path / "report"
-    result = runner.invoke(app, ["filter-challenge", str(dataset), "--report-dir", str(report)])
+    result = runner.invoke(
+        app, ["filter-challenge", str(dataset), "--report", str(report / "challenge.json")]
+    )
     assert result.exit_code == 0, result.output
     flags = direct_flags(dataset)
     summary = json.loads((report / "challenge.json").read_text())
@@ -78,7 +80,7 @@ def test_report_agrees_with_a_direct_count(dataset: Path, tmp_path: Path) -> Non
 
 def test_mode_all_and_threshold_flags(dataset: Path, tmp_path: Path) -> None:
     report = tmp_path / "r"
-    result = run(str(dataset), "--mode", "all", "--report-dir", str(report))
+    result = run(str(dataset), "--mode", "all", "--report", str(report / "challenge.json"))
     assert result.exit_code == 0, result.output
     flags = direct_flags(dataset)
     expected_all = int(np.all(np.stack(list(flags.values())), axis=0).sum())
@@ -97,8 +99,8 @@ def test_mode_all_and_threshold_flags(dataset: Path, tmp_path: Path) -> None:
         "10",
         "--length-ratio",
         "1.05",
-        "--report-dir",
-        str(report),
+        "--report",
+        str(report / "challenge.json"),
     )
     assert result.exit_code == 0, result.output
     summary = json.loads((report / "challenge.json").read_text())
@@ -116,7 +118,7 @@ def test_thresholds_come_from_params(dataset: Path, tmp_path: Path) -> None:
     params = tmp_path / "params.yaml"
     params.write_text("challenge:\n  width_m: 5.0\n  mode: all\n  split: train\n")
     report = tmp_path / "r"
-    result = run(str(dataset), "--params", str(params), "--report-dir", str(report))
+    result = run(str(dataset), "--params", str(params), "--report", str(report / "challenge.json"))
     assert result.exit_code == 0, result.output
     summary = json.loads((report / "challenge.json").read_text())
     assert summary["split"] == "train" and summary["split_size"] == 24
@@ -130,8 +132,8 @@ def test_thresholds_come_from_params(dataset: Path, tmp_path: Path) -> None:
         "any",
         "--split",
         "test",
-        "--report-dir",
-        str(report),
+        "--report",
+        str(report / "challenge.json"),
     )
     assert result.exit_code == 0, result.output
     summary = json.loads((report / "challenge.json").read_text())
@@ -140,18 +142,20 @@ def test_thresholds_come_from_params(dataset: Path, tmp_path: Path) -> None:
 
 def test_errors_are_one_line_with_exit_codes(dataset: Path, tmp_path: Path) -> None:
     r = tmp_path / "r"
-    result = run(str(tmp_path / "nope"), "--report-dir", str(r))
+    result = run(str(tmp_path / "nope"), "--report", str(r / "challenge.json"))
     assert result.exit_code == 3
     assert "dataset folder not found" in result.stderr
-    result = run(str(dataset), "--split", "val", "--report-dir", str(r))
-    assert result.exit_code == 6
-    assert "splits with shards: train, test (pass --split)" in result.stderr
+    # --split is a fixed choice, as in `drift eval`; the help and the error list it
+    result = run(str(dataset), "--split", "val", "--report", str(r / "challenge.json"))
+    assert result.exit_code == 2
+    words = result.output.replace("│", " ").split()
+    assert "'val'" in words and "'train'," in words and "'test'." in words
     params = tmp_path / "bad.yaml"
     params.write_text("challenge:\n  mode: most\n")
-    result = run(str(dataset), "--params", str(params), "--report-dir", str(r))
+    result = run(str(dataset), "--params", str(params), "--report", str(r / "challenge.json"))
     assert result.exit_code == 4
     assert "challenge.mode 'most' is not one of any, all" in result.stderr
-    result = run(str(dataset), "--mode", "most", "--report-dir", str(r))
+    result = run(str(dataset), "--mode", "most", "--report", str(r / "challenge.json"))
     assert result.exit_code == 2
     # a shard from an incompatible schema version says what to run
     shard = dataset / "test" / "part-00000.parquet"
@@ -159,7 +163,7 @@ def test_errors_are_one_line_with_exit_codes(dataset: Path, tmp_path: Path) -> N
     md = dict(t.schema.metadata)
     md[b"schema_version"] = b"2.0"
     pq.write_table(t.replace_schema_metadata(md), shard)
-    result = run(str(dataset), "--report-dir", str(r))
+    result = run(str(dataset), "--report", str(r / "challenge.json"))
     assert result.exit_code == 7
     assert "rebuild it with 'drift-data shard --force'" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
@@ -177,8 +181,8 @@ def test_empty_subset_still_writes_a_readable_shard(dataset: Path, tmp_path: Pat
         "1e9",
         "--length-ratio",
         "1e9",
-        "--report-dir",
-        str(tmp_path / "r"),
+        "--report",
+        str(tmp_path / "r" / "challenge.json"),
     )
     assert result.exit_code == 0, result.output
     table = pq.read_table(dataset / "challenge" / "part-00000.parquet")
@@ -189,7 +193,9 @@ def test_empty_subset_still_writes_a_readable_shard(dataset: Path, tmp_path: Pat
 def test_no_update_info_leaves_meta_alone(dataset: Path, tmp_path: Path) -> None:
     info_file = dataset / "meta" / "info.json"
     before = info_file.read_bytes()
-    result = run(str(dataset), "--no-update-info", "--report-dir", str(tmp_path / "r"))
+    result = run(
+        str(dataset), "--no-update-info", "--report", str(tmp_path / "r" / "challenge.json")
+    )
     assert result.exit_code == 0, result.output
     assert info_file.read_bytes() == before
     record = json.loads((dataset / "challenge" / "info.json").read_text())
@@ -203,6 +209,29 @@ def test_no_update_info_leaves_meta_alone(dataset: Path, tmp_path: Path) -> None
 
 
 def test_mining_the_challenge_split_is_refused(dataset: Path, tmp_path: Path) -> None:
-    result = run(str(dataset), "--split", "challenge", "--report-dir", str(tmp_path / "r"))
+    report = str(tmp_path / "r" / "challenge.json")
+    result = run(str(dataset), "--split", "challenge", "--report", report)
+    assert result.exit_code == 2
+    assert not (tmp_path / "r").exists()
+    # params can still name it: the stage refuses it with its own line
+    params = tmp_path / "p.yaml"
+    params.write_text("challenge:\n  split: challenge\n")
+    result = run(str(dataset), "--params", str(params), "--report", report)
     assert result.exit_code == 2
     assert "would mine the subset out of itself" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_the_old_report_dir_flag_still_works_with_a_warning(dataset: Path, tmp_path: Path) -> None:
+    result = run(str(dataset), "--report-dir", str(tmp_path / "old"))
+    assert result.exit_code == 0, result.output
+    assert "--report-dir DIR is now --report DIR/challenge.json" in result.stderr
+    assert (tmp_path / "old" / "challenge.json").is_file()
+    assert (tmp_path / "old" / "challenge_report.md").is_file()
+    # both names for different files: a usage error before anything is written
+    result = run(
+        str(dataset), "--report-dir", str(tmp_path / "a"), "--report", str(tmp_path / "b.json")
+    )
+    assert result.exit_code == 2
+    assert "pass --report DIR/challenge.json only" in result.stderr
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b.json").exists()

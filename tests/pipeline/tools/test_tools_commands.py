@@ -216,7 +216,7 @@ def test_validate_missing_dataset(tmp_path: Path) -> None:
 
 def test_challenge_split_is_validated_after_mining(dataset: Path, tmp_path: Path) -> None:
     result = runner.invoke(
-        app, ["filter-challenge", str(dataset), "--report-dir", str(tmp_path / "r")]
+        app, ["filter-challenge", str(dataset), "--report", str(tmp_path / "r" / "challenge.json")]
     )
     assert result.exit_code == 0, result.output
     assert validate(dataset).exit_code == 0
@@ -339,7 +339,14 @@ def test_split_by_bag(dataset: Path) -> None:
 def test_challenge_rows_must_meet_the_recorded_rule(dataset: Path, tmp_path: Path) -> None:
     result = runner.invoke(
         app,
-        ["filter-challenge", str(dataset), "--mode", "all", "--report-dir", str(tmp_path / "r")],
+        [
+            "filter-challenge",
+            str(dataset),
+            "--mode",
+            "all",
+            "--report",
+            str(tmp_path / "r" / "challenge.json"),
+        ],
     )
     assert result.exit_code == 0, result.output
 
@@ -441,7 +448,7 @@ def test_library_errors(tmp_path: Path) -> None:
 
 def test_filter_without_info_json(dataset: Path, tmp_path: Path) -> None:
     (dataset / "meta" / "info.json").unlink()
-    args = ["filter-challenge", str(dataset), "--report-dir", str(tmp_path / "r")]
+    args = ["filter-challenge", str(dataset), "--report", str(tmp_path / "r" / "challenge.json")]
     result = runner.invoke(app, args)
     assert result.exit_code == 3
     assert "info.json: missing" in result.stderr
