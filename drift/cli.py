@@ -10,7 +10,7 @@ from typing import Any
 import typer
 
 from drift.report import register as register_report
-from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, version_option
+from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, version_option, warn
 from pipeline.config import DEFAULT_PARAMS
 from pipeline.config import section as params_section
 
@@ -98,8 +98,6 @@ def _sampler_config(
     if sampler == Sampler.ddpm and steps is None:
         cfg.steps = None
     if cfg.sampler == "ddpm" and steps is not None:
-        from pipeline.cliutil import warn
-
         # DDPM visits every one of the model's T steps; only DDIM skips
         warn(f"--steps {steps} is ignored with the ddpm sampler (it runs all T steps); use "
              "--sampler ddim to sample in fewer steps")  # fmt: skip
@@ -176,6 +174,12 @@ def train_cmd(
         resume,
         nproc=nproc,
     )
+    if max_steps is not None and summary.get("steps", max_steps) < max_steps:
+        # the cap did not bind: the preset's epochs ran out first
+        warn(
+            f"--max-steps {max_steps}: trained {summary['steps']} steps, all that the preset's "
+            f"epochs ({cfg.epochs}) hold; raise train.presets.<preset>.epochs to train longer"
+        )
     typer.echo(json.dumps(summary, sort_keys=True))
 
 

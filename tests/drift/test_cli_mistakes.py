@@ -108,3 +108,32 @@ def test_eval_without_out_writes_next_to_its_input(
     )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "runs" / "line" / "eval_test_refined" / "per_sample.parquet").is_file()
+
+
+def test_a_max_steps_cap_that_does_not_bind_says_so(tmp_path: Path, tiny_dataset: Path) -> None:
+    """``--max-steps 20`` used to train 15 steps without a word when the epochs ran out
+    first (issue 15): the run says how many it trained and what to raise."""
+    import json
+    from pathlib import Path as P
+
+    import yaml
+
+    from drift.cli import app
+
+    params = yaml.safe_load((P(__file__).resolve().parents[2] / "params.yaml").read_text())
+    quick = params["train"]["presets"]["quick"]
+    quick.update(epochs=1, stage1_epochs=1, batch_size=8, val_samples=8, val_every=1000)
+    quick["model"]["ssp"].update(hidden=16, layers=2, max_nodes=64, env_dim=32)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    argv = ["train", str(tiny_dataset), "--model", "bc", "--params", str(path)]
+    result = CliRunner().invoke(app, [*argv, "--out", str(tmp_path / "a"), "--max-steps", "50"])
+    assert result.exit_code == 0, result.output
+    steps = json.loads((tmp_path / "a" / "train_summary.json").read_text())["steps"]
+    assert 0 < steps < 50
+    said = " ".join(result.stderr.split())
+    assert f"--max-steps 50: trained {steps} steps, all that the preset's epochs (1) hold" in said
+    # a cap that binds says nothing
+    result = CliRunner().invoke(app, [*argv, "--out", str(tmp_path / "b"), "--max-steps", "2"])
+    assert result.exit_code == 0, result.output
+    assert "--max-steps" not in result.stderr
