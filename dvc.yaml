@@ -39,7 +39,7 @@ stages:
     outs:
       - register:
           cache: false
-    metrics:
+      # the run's report (per-bag detail): an out, not a `dvc metrics show` column
       - reports/pipeline/register.json:
           cache: false
 
@@ -55,7 +55,7 @@ stages:
       - map
     outs:
       - map
-    metrics:
+      # the run's report (per-bag detail): an out, not a `dvc metrics show` column
       - reports/pipeline/map.json:
           cache: false
 
@@ -81,7 +81,7 @@ stages:
       - metrics.obstacle_z_max
     outs:
       - labels
-    metrics:
+      # the run's report (per-bag detail): an out, not a `dvc metrics show` column
       - reports/pipeline/label.json:
           cache: false
 
@@ -126,7 +126,7 @@ stages:
     outs:
       - dataset/challenge:
           cache: false
-    metrics:
+      # the run's report (per-bag detail): an out, not a `dvc metrics show` column
       - reports/challenge/challenge.json:
           cache: false
     plots:
@@ -170,14 +170,12 @@ stages:
         - runs/${key}/last.pt:
             persist: true
             cache: false
-      metrics:
-        - runs/${key}/dvclive/metrics.json:
-            cache: false
         - runs/${key}/train_summary.json:
             cache: false
-      plots:
+        - runs/${key}/dvclive/metrics.json:
+            cache: false
+        # per-run curves: drawn all rows together by the top-level plots below
         - runs/${key}/dvclive/plots/metrics:
-            x: step
             cache: false
 
   eval:
@@ -200,7 +198,6 @@ stages:
     outs:
       - runs/${item.run}/eval_${item.split}/per_sample.parquet
       - runs/${item.run}/eval_${item.split}/trajectories.png
-    metrics:
       - runs/${item.run}/eval_${item.split}/metrics.json:
           cache: false
 
@@ -224,7 +221,6 @@ stages:
       outs:
         - runs/drift_scene_shuffled/eval_${item}/per_sample.parquet
         - runs/drift_scene_shuffled/eval_${item}/trajectories.png
-      metrics:
         - runs/drift_scene_shuffled/eval_${item}/metrics.json:
             cache: false
   # not in the paper: DRIFT's plans and the straight line to the goal, each bent away
@@ -249,7 +245,6 @@ stages:
       outs:
         - runs/drift_refined/eval_${item}/per_sample.parquet
         - runs/drift_refined/eval_${item}/trajectories.png
-      metrics:
         - runs/drift_refined/eval_${item}/metrics.json:
             cache: false
   eval-refined-shuffled:
@@ -272,7 +267,6 @@ stages:
       outs:
         - runs/drift_refined_scene_shuffled/eval_${item}/per_sample.parquet
         - runs/drift_refined_scene_shuffled/eval_${item}/trajectories.png
-      metrics:
         - runs/drift_refined_scene_shuffled/eval_${item}/metrics.json:
             cache: false
   eval-line-refined:
@@ -293,7 +287,6 @@ stages:
       outs:
         - runs/line_refined/eval_${item}/per_sample.parquet
         - runs/line_refined/eval_${item}/trajectories.png
-      metrics:
         - runs/line_refined/eval_${item}/metrics.json:
             cache: false
   report:
@@ -392,8 +385,101 @@ stages:
           cache: false
       - ${report.out}/plots:
           cache: false
+    # `dvc metrics show`: a line per (split, row) and a column per headline figure; the
+    # full metrics are runs/*/eval_*/metrics.json and ${report.out}/results.json
+    metrics:
+      - ${report.out}/metrics/test/bc.json:
+          cache: false
+      - ${report.out}/metrics/test/cvae.json:
+          cache: false
+      - ${report.out}/metrics/test/s2tnet.json:
+          cache: false
+      - ${report.out}/metrics/test/dtg.json:
+          cache: false
+      - ${report.out}/metrics/test/drift.json:
+          cache: false
+      - ${report.out}/metrics/test/drift_wo_gnn.json:
+          cache: false
+      - ${report.out}/metrics/test/drift_wo_gtgru.json:
+          cache: false
+      - ${report.out}/metrics/test/drift_wo_attention.json:
+          cache: false
+      - ${report.out}/metrics/test/drift_scene_shuffled.json:
+          cache: false
+      - ${report.out}/metrics/test/drift_refined.json:
+          cache: false
+      - ${report.out}/metrics/test/line_refined.json:
+          cache: false
+      - ${report.out}/metrics/test/drift_refined_scene_shuffled.json:
+          cache: false
+      - ${report.out}/metrics/challenge/bc.json:
+          cache: false
+      - ${report.out}/metrics/challenge/cvae.json:
+          cache: false
+      - ${report.out}/metrics/challenge/s2tnet.json:
+          cache: false
+      - ${report.out}/metrics/challenge/dtg.json:
+          cache: false
+      - ${report.out}/metrics/challenge/drift.json:
+          cache: false
+      - ${report.out}/metrics/challenge/drift_wo_gnn.json:
+          cache: false
+      - ${report.out}/metrics/challenge/drift_wo_gtgru.json:
+          cache: false
+      - ${report.out}/metrics/challenge/drift_wo_attention.json:
+          cache: false
+      - ${report.out}/metrics/challenge/drift_scene_shuffled.json:
+          cache: false
+      - ${report.out}/metrics/challenge/drift_refined.json:
+          cache: false
+      - ${report.out}/metrics/challenge/line_refined.json:
+          cache: false
+      - ${report.out}/metrics/challenge/drift_refined_scene_shuffled.json:
+          cache: false
 
 plots:
+  - Training loss (every row):
+      template: linear
+      x: step
+      y:
+        runs/drift/dvclive/plots/metrics/train/loss.tsv: loss
+        runs/bc/dvclive/plots/metrics/train/loss.tsv: loss
+        runs/cvae/dvclive/plots/metrics/train/loss.tsv: loss
+        runs/s2tnet/dvclive/plots/metrics/train/loss.tsv: loss
+        runs/dtg/dvclive/plots/metrics/train/loss.tsv: loss
+        runs/drift_no_gnn/dvclive/plots/metrics/train/loss.tsv: loss
+        runs/drift_no_gtgru/dvclive/plots/metrics/train/loss.tsv: loss
+        runs/drift_no_attention/dvclive/plots/metrics/train/loss.tsv: loss
+      x_label: optimizer step
+      y_label: training loss
+  - Validation FDE (every row):
+      template: linear
+      x: step
+      y:
+        runs/drift/dvclive/plots/metrics/val/FDE.tsv: FDE
+        runs/bc/dvclive/plots/metrics/val/FDE.tsv: FDE
+        runs/cvae/dvclive/plots/metrics/val/FDE.tsv: FDE
+        runs/s2tnet/dvclive/plots/metrics/val/FDE.tsv: FDE
+        runs/dtg/dvclive/plots/metrics/val/FDE.tsv: FDE
+        runs/drift_no_gnn/dvclive/plots/metrics/val/FDE.tsv: FDE
+        runs/drift_no_gtgru/dvclive/plots/metrics/val/FDE.tsv: FDE
+        runs/drift_no_attention/dvclive/plots/metrics/val/FDE.tsv: FDE
+      x_label: optimizer step
+      y_label: validation FDE (m)
+  - Validation PCR (every row):
+      template: linear
+      x: step
+      y:
+        runs/drift/dvclive/plots/metrics/val/PCR.tsv: PCR
+        runs/bc/dvclive/plots/metrics/val/PCR.tsv: PCR
+        runs/cvae/dvclive/plots/metrics/val/PCR.tsv: PCR
+        runs/s2tnet/dvclive/plots/metrics/val/PCR.tsv: PCR
+        runs/dtg/dvclive/plots/metrics/val/PCR.tsv: PCR
+        runs/drift_no_gnn/dvclive/plots/metrics/val/PCR.tsv: PCR
+        runs/drift_no_gtgru/dvclive/plots/metrics/val/PCR.tsv: PCR
+        runs/drift_no_attention/dvclive/plots/metrics/val/PCR.tsv: PCR
+      x_label: optimizer step
+      y_label: validation PCR (%)
   - Docking success vs FDE threshold (test):
       template: linear
       x: threshold_m

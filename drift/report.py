@@ -10,6 +10,7 @@ Outputs (under ``--out``, default ``reports/``)::
 
     results.md                          # one table per split, rows in the paper's order
     results.json                        # the same numbers, machine-readable
+    metrics/<split>/<row>.json          # ISR, PCR, FDE, Jerk, PCR_line_hits: `dvc metrics show`
     plots/success_vs_fde_<split>.csv    # success rate (%) vs FDE threshold, one column per row
     plots/success_vs_fde.png            # the docking figure, both splits
     plots/fde_jerk.json                 # the FDE-Jerk trade-off, one record per row and split
@@ -407,6 +408,22 @@ def results_json(results: Sequence[RunResult]) -> dict[str, Any]:
     return out
 
 
+# the figures `dvc metrics show` lists: one file per (split, row), so that its table has a
+# line per row and a column per figure (the full metrics stay in results.json)
+HEADLINE = ("ISR", "PCR", "FDE", "Jerk", "PCR_line_hits")
+
+
+def write_headline(results: Sequence[RunResult], folder: Path) -> list[Path]:
+    """Write ``folder/<split>/<row>.json`` with the :data:`HEADLINE` figures of each row."""
+    written = []
+    for split in SPLITS:
+        for r in ordered(results, split):
+            path = folder / split / f"{r.method.slug}.json"
+            write_json(path, {k: r.metrics[k] for k in HEADLINE if k in r.metrics})
+            written.append(path)
+    return written
+
+
 def results_from_json(path: Path) -> list[RunResult]:
     """The rows of a ``results.json`` written by :func:`results_json`, as RunResults.
 
@@ -753,7 +770,8 @@ def write_report(cfg: ReportConfig, *, readme: bool = False, grid: bool = True) 
     write_text(out / "results.json", json.dumps(results_json(results), indent=2) + "\n")
     write_success_plots(results, cfg, plots)
     write_tradeoff_plots(results, plots)
-    written = [plots / f"success_vs_fde_{s}.csv" for s in SPLITS if ordered(results, s)]
+    written = write_headline(results, out / "metrics")
+    written += [plots / f"success_vs_fde_{s}.csv" for s in SPLITS if ordered(results, s)]
     written += [plots / "success_vs_fde.png", plots / "fde_jerk.json", plots / "fde_jerk.png"]
     if grid:
         png = write_trajectory_grid(results, cfg, plots)

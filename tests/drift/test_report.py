@@ -172,6 +172,13 @@ def test_write_report_files(tmp_path: Path) -> None:
     ]
     assert data["challenge"]["drift_wo_gnn"]["FDE"] == pytest.approx(0.058)
     assert data["test"]["drift"]["label"] == "DRIFT"
+    # `dvc metrics show` reads one small file per (split, row): the headline figures only
+    head = json.loads(
+        (tmp_path / "reports" / "metrics" / "challenge" / "drift_wo_gnn.json").read_text()
+    )
+    assert set(head) == {"ISR", "PCR", "FDE", "Jerk"}  # the fabricated runs have no line split
+    assert head["FDE"] == pytest.approx(0.058)
+    assert len(list((tmp_path / "reports" / "metrics").glob("*/*.json"))) == 16
     plots = tmp_path / "reports" / "plots"
     csv = (plots / "success_vs_fde_test.csv").read_text().splitlines()
     assert csv[0].startswith("threshold_m,bc,cvae,s2tnet,dtg,drift,drift_wo_gnn")
