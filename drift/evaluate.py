@@ -23,6 +23,7 @@ planner uses the scene at all:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,13 +37,16 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from drift import metrics as M
 from drift.data import DataConfig, ShardDataset, batch_to, collate_with_ids
 from drift.diffusion import Diffusion
+from drift.models.base import Planner
 from drift.models.reference import LINE, Refined, StraightLine
 from drift.models.registry import planner_from_checkpoint
 from drift.refine import RefineConfig
 from drift.train import resolve_device
 
 if TYPE_CHECKING:
-    from drift.models.base import Batch, Planner
+    from collections.abc import Iterator
+
+    from drift.models.base import Batch
 
 PER_SAMPLE_FILE = "per_sample.parquet"
 PLOT_FILE = "trajectories.png"
@@ -143,17 +147,44 @@ def _collate_eval(
     return batch, ids, own
 
 
-def _node_xy(planner: Planner, batch: Batch) -> list[np.ndarray] | None:
-    """Each sample's encoder node positions (xy), or None for a planner without nodes."""
-    encode = getattr(planner, "encode", None)
-    if not callable(encode):
-        return None
-    work, rot = planner.frame_in(batch)
-    enc = encode(work)
+def _encoder_owner(planner: Planner) -> Planner | None:
+    """The planner (or the planner it wraps) whose ``encode`` its ``sample`` calls."""
+    base = getattr(planner, "base", None)
+    while isinstance(base, Planner):
+        planner, base = base, getattr(base, "base", None)
+    return planner if callable(getattr(planner, "encode", None)) else None
+
+
+@contextlib.contextmanager
+def _recorded_encodings(owner: Planner | None) -> Iterator[list[Any]]:
+    """Record what ``owner.encode`` returns while the block runs: the node diagnostics
+    reuse the encoding that planning computed instead of encoding every batch twice."""
+    seen: list[Any] = []
+    if owner is None:
+        yield seen
+        return
+    encode: Any = owner.encode
+
+    def recording(batch: Batch) -> Any:
+        enc = encode(batch)
+        seen.append(enc)
+        return enc
+
+    object.__setattr__(owner, "encode", recording)  # an instance attribute, over the method
+    try:
+        yield seen
+    finally:
+        object.__delattr__(owner, "encode")
+
+
+def _node_xy(planner: Planner, batch: Batch, enc: Any) -> list[np.ndarray] | None:
+    """Each sample's encoder node positions (xy) from the encoding ``enc`` that
+    ``planner.sample(batch)`` computed, or None for a planner without nodes."""
     node_xyz = getattr(enc, "node_xyz", None)
     node_mask = getattr(enc, "node_mask", None)
     if node_xyz is None or node_mask is None:
         return None
+    _, rot = planner.frame_in(batch)
     node_xyz = planner.frame_out(node_xyz, rot)
     xyz, mask = node_xyz.cpu().numpy(), node_mask.cpu().numpy()
     return [x[m, :2] for x, m in zip(xyz, mask, strict=True)]
@@ -179,9 +210,11 @@ def predict(
     out: dict[str, list[Any]] = {
         k: [] for k in ("pred", "gt", "goal", "ids", "obst", "points", "nodes")
     }
+    owner = _encoder_owner(planner) if nodes else None
     for batch, ids, own in loader:
         b = batch_to(batch, device)
-        pred = planner.sample(b, sampler=cfg.sampler, steps=cfg.steps, generator=gen)
+        with _recorded_encodings(owner) as encodings:
+            pred = planner.sample(b, sampler=cfg.sampler, steps=cfg.steps, generator=gen)
         out["pred"].append(pred.cpu().numpy())
         out["gt"].append(batch["traj"].numpy())
         out["goal"].append(batch["goal"].numpy())
@@ -191,7 +224,7 @@ def predict(
             p[m] for p, m in zip(batch["points"].numpy(), batch["points_mask"].numpy(), strict=True)
         )
         if nodes:
-            xy = _node_xy(planner, b)
+            xy = _node_xy(planner, b, encodings[0]) if encodings else None
             out["nodes"].extend(xy if xy is not None else [None] * len(ids))
     return {
         "pred": np.concatenate(out["pred"]),
@@ -338,10 +371,14 @@ def evaluate(
     values = M.per_sample(res["pred"], res["gt"], res["goal"], res["obst"], mcfg)
     summary = M.summarize(values, mcfg)
     horizon = res["gt"].shape[1]
-    summary.update(
-        M.against_straight_line(values["collided"], res["goal"], res["obst"], mcfg, horizon)
-    )
+    # the straight line's first hits give its collision flags too (one pass, not two)
     hits = first_line_hits(res["goal"], res["obst"], mcfg, horizon)
+    line = np.array([h is not None for h in hits], dtype=bool)
+    summary.update(
+        M.against_straight_line(
+            values["collided"], res["goal"], res["obst"], mcfg, horizon, line=line
+        )
+    )
     summary["encoder_visibility"] = encoder_visibility(hits, res["nodes"], cfg.visibility_radius_m)
     summary["line_hit_samples"] = int(sum(h is not None for h in hits))
     summary["plan_spread_m"] = plan_spread(planner, ds, res["pred"], cfg, device)

@@ -196,6 +196,7 @@ def against_straight_line(
     obstacles: Sequence[np.ndarray],
     cfg: MetricsConfig | None = None,
     m: int = 16,
+    line: np.ndarray | None = None,
 ) -> dict[str, float | None]:
     """Whether a planner steers around obstacles, or collides where going straight would.
 
@@ -203,10 +204,11 @@ def against_straight_line(
     gives the planner's PCR in each part: ``line_PCR`` (the straight line's own PCR),
     ``PCR_line_hits`` (the planner's PCR where the line collides; 100 means it never
     avoids what the line hits) and ``PCR_line_clear`` (where the line is clear). None
-    where a part is empty.
+    where a part is empty. ``line``: the :func:`line_collides` flags where the caller has
+    them already.
     """
     cfg = cfg or MetricsConfig()
-    line = line_collides(goal, obstacles, cfg, m)
+    line = line_collides(goal, obstacles, cfg, m) if line is None else np.asarray(line, bool)
     col = np.asarray(collided, dtype=bool)
 
     def pct(sel: np.ndarray) -> float | None:
