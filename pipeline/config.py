@@ -16,6 +16,20 @@ from pipeline.errors import BagFormatError, InputNotFoundError, ParamsError
 T = TypeVar("T")
 
 DEFAULT_PARAMS = Path("params.yaml")
+#: the project's own params.yaml: a command run where there is none (and no --params)
+#: reads it, so that its values are the defaults everywhere (docs/DECISIONS.md)
+SHIPPED_PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+_announced: set[str] = set()
+
+
+def _announce(message: str) -> None:
+    """One stderr line per process and message (every section read would repeat it)."""
+    if message not in _announced:
+        _announced.add(message)
+        import sys
+
+        sys.stderr.write(message + "\n")
+
 
 #: the top-level names of params.yaml: one section per stage, plus the bag list
 SECTIONS = (
@@ -60,12 +74,25 @@ def _where(section: Any, fallback: str) -> str:
 
 
 def load_params(path: Path | None = None) -> dict[str, Any]:
-    """Read params.yaml; a missing default file gives an empty mapping (all defaults)."""
+    """Read params.yaml (``path``, else ./params.yaml).
+
+    Without either, the shipped params.yaml is read, and the command says so on stderr;
+    where the package has none beside it (an installed wheel), every key takes its
+    built-in default, which is said too.
+    """
     p = Path(path) if path is not None else DEFAULT_PARAMS
     if not p.exists():
         if path is not None:
             raise InputNotFoundError(f"{p}: params file not found; pass an existing --params file")
-        return {}
+        if not SHIPPED_PARAMS.is_file():
+            _announce(
+                "params: no params.yaml here and none shipped; every key at its built-in default"
+            )
+            return {}
+        p = SHIPPED_PARAMS
+        _announce(
+            f"params: no params.yaml here; read the shipped defaults, {p} (pass --params FILE)"
+        )
     if p.is_dir():
         raise ParamsError(f"{p}: is a folder; pass the params.yaml file itself")
     try:

@@ -240,3 +240,27 @@ def test_version_prints_and_exits_0(which: str) -> None:
     app = importlib.import_module(f"{which}.cli").app
     result = CliRunner().invoke(app, ["--version"])
     assert result.exit_code == 0 and result.stdout.strip() == __version__
+
+
+def test_without_a_params_file_the_shipped_one_gives_the_defaults(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Run outside the project folder, a command used the dataclasses' defaults, which
+    were not the shipped params (train: 40 epochs, lr 0.001; simulate: 4 formats)."""
+    import pipeline.config as config
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(config, "_announced", set())
+    shipped = load_params(ROOT / "params.yaml")
+    params = load_params(None)
+    assert params == shipped
+    assert train_config(params["train"], None) == train_config(shipped["train"], None)
+    assert from_section(SimConfig, params["simulate"], other_keys=("out",)).formats == ("mcap",)
+    err = capsys.readouterr().err
+    assert err.count("read the shipped defaults") == 1
+    load_params(None)  # said once per process, not once per section read
+    assert "shipped" not in capsys.readouterr().err
+    # a package without its params.yaml says that every key is at its built-in default
+    monkeypatch.setattr(config, "SHIPPED_PARAMS", tmp_path / "nowhere.yaml")
+    assert load_params(None) == {}
+    assert "every key at its built-in default" in capsys.readouterr().err

@@ -102,6 +102,8 @@ def test_eval_without_out_writes_next_to_its_input(
     result = CliRunner().invoke(app, ["eval", "line", str(tiny_dataset), "--split", "test"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "runs" / "line" / "eval_test" / "metrics.json").is_file()
+    # no params.yaml here: the shipped one is read, and the command says so (issue 15)
+    assert "params: no params.yaml here; read the shipped defaults" in result.stderr
     assert not (tmp_path / "metrics.json").exists()
     result = CliRunner().invoke(
         app, ["eval", "line", str(tiny_dataset), "--split", "test", "--refine"]
