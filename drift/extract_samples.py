@@ -211,6 +211,8 @@ def samples_from_extract(
                 "goal_far": traj[-1],
                 "traj": traj,
                 "challenge": False,
+                # the anchor in the log's odom frame (drift plan writes it as a TF)
+                "anchor_pose": np.array([ax, ay, ayaw], dtype=np.float64),
             }
         )
     return rows

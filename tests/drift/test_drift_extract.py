@@ -137,6 +137,8 @@ def test_cli_plan_extract(tmp_path: Path, tiny_dataset: Path) -> None:
     with out.open("rb") as fh:
         topics = [ch.topic for _, ch, _ in make_reader(fh).iter_messages()]
     assert topics.count("/drift/plan") == 3 and topics.count("/drift/cloud") == 3
+    # extract anchors know their odom pose: a TF per anchor, and the goal marker
+    assert topics.count("/tf") == 3 and topics.count("/drift/goal") == 3
     # the root of extract folders works too, as register and label take it (issue 15)
     args = ["plan", str(tmp_path / "ck"), "--extract", str(folder.parent), "--max-anchors", "3"]
     res = runner.invoke(app, [*args, "--out", str(out), "--params", str(params)])

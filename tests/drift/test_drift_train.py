@@ -278,6 +278,9 @@ def test_cli_train_eval_plan(tmp_path: Path, tiny_dataset: Path, params: Path) -
     assert topics.count(("/drift/cloud", "sensor_msgs/msg/PointCloud2")) == 2
     assert topics.count(("/drift/plan", "nav_msgs/msg/Path")) == 2
     assert topics.count(("/drift/gt", "nav_msgs/msg/Path")) == 2
+    assert topics.count(("/drift/goal", "visualization_msgs/msg/Marker")) == 2
+    # the shards store no anchor pose: no TF for dataset samples
+    assert not any(t == "/tf" for t, _ in topics)
     refined = tmp_path / "refined.mcap"
     args = ["plan", str(run), "--dataset", str(tiny_dataset), "--samples", "test-00001"]
     res = runner.invoke(app, [*args, "--out", str(refined), "--refine", "--params", str(params)])
@@ -293,19 +296,38 @@ def test_plan_messages_decode(tmp_path: Path) -> None:
 
     pts = np.random.default_rng(0).normal(size=(30, 3)).astype(np.float32)
     traj = M.straight_line(np.array([[4.0, 1.0]]))[0]
-    write_mcap(
-        tmp_path / "p.mcap", [{"stamp_ns": 5_000_000_001, "points": pts, "plan": traj, "gt": traj}]
-    )
+    pose = np.array([10.0, -2.0, np.pi / 2])
+    # two goals of one anchor (the same stamp), then the next anchor 5 ms later
+    rows = [
+        {"sample_id": f"s{i}", "stamp_ns": ns, "points": pts, "plan": traj, "gt": traj,
+         "goal": traj[-1], "anchor_pose": pose}
+        for i, ns in enumerate((5_000_000_001, 5_000_000_001, 5_005_000_001))
+    ]  # fmt: skip
+    write_mcap(tmp_path / "p.mcap", rows)
     store = get_typestore(Stores.ROS2_HUMBLE)
     with (tmp_path / "p.mcap").open("rb") as fh:
-        msgs = {ch.topic: (sc.name, m) for sc, ch, m in make_reader(fh).iter_messages()}
-    cloud = store.deserialize_cdr(msgs["/drift/cloud"][1].data, "sensor_msgs/msg/PointCloud2")
+        msgs = [(ch.topic, m) for _, ch, m in make_reader(fh).iter_messages()]
+    first = dict(reversed(msgs))  # each topic's first message
+    cloud = store.deserialize_cdr(first["/drift/cloud"].data, "sensor_msgs/msg/PointCloud2")
     np.testing.assert_array_equal(np.frombuffer(bytes(cloud.data), "<f4").reshape(-1, 3), pts)
-    path = store.deserialize_cdr(msgs["/drift/plan"][1].data, "nav_msgs/msg/Path")
+    path = store.deserialize_cdr(first["/drift/plan"].data, "nav_msgs/msg/Path")
     assert (
         len(path.poses) == 17 and path.header.stamp.sec == 5 and path.header.frame_id == "base_link"
     )
     assert path.poses[-1].pose.position.x == pytest.approx(4.0)
+    goal = store.deserialize_cdr(first["/drift/goal"].data, "visualization_msgs/msg/Marker")
+    assert goal.header.frame_id == "base_link" and goal.type == goal.SPHERE
+    assert (goal.pose.position.x, goal.pose.position.y) == pytest.approx((4.0, 1.0))
+    tf = store.deserialize_cdr(first["/tf"].data, "tf2_msgs/msg/TFMessage").transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_link")
+    assert (tf.transform.translation.x, tf.transform.translation.y) == (10.0, -2.0)
+    assert tf.transform.rotation.z == pytest.approx(np.sqrt(0.5))
+    # every sample has its own log time, 10 ms apart where stamps collide or crowd
+    plans = [m for t, m in msgs if t == "/drift/plan"]
+    assert [m.log_time for m in plans] == [5_000_000_001, 5_010_000_001, 5_020_000_001]
+    for m in plans:
+        head = store.deserialize_cdr(m.data, "nav_msgs/msg/Path").header.stamp
+        assert head.sec * 10**9 + head.nanosec == m.log_time
 
 
 def test_cli_errors(tmp_path: Path, tiny_dataset: Path, params: Path) -> None:
