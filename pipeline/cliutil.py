@@ -146,6 +146,12 @@ def handle_errors(func: F) -> F:
             raise fail(str(err), int(IncompatibleError.code)) from None
         except KeyboardInterrupt:
             raise fail("interrupted; re-run the same command to resume", 130) from None
+        except BrokenPipeError:
+            # stdout's reader went away (`... | head`): not an error of ours. Point stdout at
+            # devnull so that the interpreter's final flush does not fail again.
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            raise typer.Exit(0) from None
         except (typer.Exit, typer.Abort):
             raise
         except Exception as err:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from enum import StrEnum
 from pathlib import Path  # noqa: TC003 (typer resolves the annotations at runtime)
 from typing import TYPE_CHECKING
 
@@ -12,10 +13,10 @@ import typer
 from pipeline.atomic import write_bytes
 from pipeline.cliutil import err_console, handle_errors, info, warn
 from pipeline.config import from_section, section
-from pipeline.errors import ValidationError
+from pipeline.errors import UsageError, ValidationError
 from pipeline.mining.metrics import ChallengeThresholds
 from pipeline.shards.adequacy import MIN_TEST_PLACES
-from pipeline.tools.show import find_sample, render_sample
+from pipeline.tools.show import find_sample, render_sample, sample_ids
 from pipeline.tools.stats import dataset_stats, print_stats
 from pipeline.tools.validate import AdequacySettings, SplitSettings, validate_dataset
 
@@ -24,6 +25,14 @@ if TYPE_CHECKING:
 
 DATASET_ARG = typer.Argument(..., help="Dataset folder (meta/, train/, test/, challenge/).")
 PARAMS_OPT = typer.Option(None, "--params", help="params.yaml (default: ./params.yaml).")
+
+
+class DatasetSplit(StrEnum):
+    """A dataset's splits, for ``--split``."""
+
+    TRAIN = "train"
+    TEST = "test"
+    CHALLENGE = "challenge"
 
 
 @handle_errors
@@ -94,12 +103,24 @@ def stats_cmd(
         help="labels/ root: anchor poses and A* lengths for places, goals and path lengths "
         "(default: the shards' anchor columns, else meta/stats.json).",
     ),
+    ids: bool = typer.Option(
+        False, "--ids", help="Print the sample ids instead (one per line; see --split)."
+    ),
+    split: DatasetSplit | None = typer.Option(
+        None, "--split", help="With --ids: only this split's ids (default: every split)."
+    ),
     params: Path | None = PARAMS_OPT,
 ) -> None:
     """Counts per split and bag, distributions of metrics, goal distances and points, and
     whether each split can compare planners (places, bags, goal bearing, path length, the
     straight line's collision rate, the ground truth scored as a prediction).
     """
+    if ids:
+        for sid in sample_ids(dataset, split.value if split is not None else None):
+            typer.echo(sid)
+        return
+    if split is not None:
+        raise UsageError("--split goes with --ids (the statistics cover every split)")
     stats = dataset_stats(dataset, labels=labels, metrics=_metrics(params))
     if as_json:
         typer.echo(json.dumps(stats, indent=2, sort_keys=True))

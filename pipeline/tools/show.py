@@ -36,9 +36,25 @@ def find_sample(root: Path, sample_id: str) -> tuple[str, dict[str, Any]]:
             if t.num_rows:
                 return split, t.slice(0, 1).to_pylist()[0]
     raise MissingDataError(
-        f"{root}: no sample '{sample_id}' in any split; list ids with "
-        f"'drift-data stats {root} --json' or read a shard's sample_id column"
+        f"{root}: no sample '{sample_id}' in any split; list them with "
+        f"'drift-data stats {root} --ids [--split test]'"
     )
+
+
+def sample_ids(root: Path, split: str | None = None) -> list[str]:
+    """The sample ids of ``split`` (every split when None), in shard order."""
+    root = ds.require_dataset(root)
+    splits = ds.SPLITS if split is None else (split,)
+    files = [
+        f
+        for s in splits
+        for f in (ds.split_files(root, s) if split is None else ds.require_split(root, s))
+    ]
+    out: list[str] = []
+    for path in files:
+        ds.check_shard(path)
+        out.extend(str(v) for v in pq.read_table(path, columns=["sample_id"]).column(0).to_pylist())
+    return out
 
 
 def _flag_text(row: dict[str, Any], th: ChallengeThresholds) -> str:

@@ -262,6 +262,19 @@ def test_show_writes_a_png(dataset: Path, tmp_path: Path) -> None:
     result = runner.invoke(app, ["show", str(dataset), "nope", "--png", str(out)])
     assert result.exit_code == 6
     assert "no sample 'nope' in any split" in result.stderr
+    # the error's advice works: it lists the ids, and one of them draws
+    assert f"list them with 'drift-data stats {dataset} --ids [--split test]'" in result.stderr
+    listed = runner.invoke(app, ["stats", str(dataset), "--ids", "--split", "test"])
+    assert listed.exit_code == 0, listed.stderr
+    test_ids = listed.stdout.split()
+    shard = pq.read_table(dataset / "test" / "part-00000.parquet", columns=["sample_id"])
+    assert test_ids == shard.column(0).to_pylist() and len(test_ids) == N_TEST
+    assert sid in test_ids
+    every = runner.invoke(app, ["stats", str(dataset), "--ids"]).stdout.split()
+    assert len(every) > len(test_ids) and set(test_ids) <= set(every)
+    # --split without --ids is a usage error; a split with no shards says which exist
+    result = runner.invoke(app, ["stats", str(dataset), "--split", "test"])
+    assert result.exit_code == 2 and "--split goes with --ids" in result.stderr
 
 
 def test_show_title_carries_the_flags(dataset: Path) -> None:
@@ -453,3 +466,21 @@ def test_filter_without_info_json(dataset: Path, tmp_path: Path) -> None:
     assert result.exit_code == 3
     assert "info.json: missing" in result.stderr
     assert runner.invoke(app, [*args, "--no-update-info"]).exit_code == 0
+
+
+def test_a_closed_pipe_is_not_an_internal_error(dataset: Path) -> None:
+    """``drift-data stats DATASET --ids | head -1`` printed "internal error BrokenPipeError"."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("drift-data", path=os.path.dirname(sys.executable))
+    assert exe is not None
+    proc = subprocess.run(
+        f"'{exe}' stats '{dataset}' --ids | head -1",
+        shell=True, capture_output=True, text=True, check=False,
+        env={"PATH": "/usr/bin:/bin", "DRIFT_NO_PROGRESS": "1"},
+    )  # fmt: skip
+    assert proc.stdout.count("\n") == 1
+    assert "internal error" not in proc.stderr and "Traceback" not in proc.stderr
