@@ -28,7 +28,8 @@ from pipeline.shards.writer import ShardWriter
 from pipeline.tools import dataset as ds
 from schemas import schema_metadata, spec
 
-DEFAULT_REPORT = Path("reports/challenge") / REPORT_JSON
+#: the report's place beside its input when --report is not given: DATASET/<this>
+DEFAULT_REPORT = Path(CHALLENGE) / "report" / REPORT_JSON
 _MB = 1024 * 1024
 
 
@@ -133,7 +134,7 @@ def filter_challenge_cmd(
     report: Path | None = typer.Option(
         None,
         "--report",
-        help=f"The JSON report; its markdown and histograms go beside it ({DEFAULT_REPORT}).",
+        help=f"The JSON report, its markdown and histograms beside it (DATASET/{DEFAULT_REPORT}).",
     ),
     report_dir: Path | None = typer.Option(None, "--report-dir", hidden=True),
     update_info: bool = typer.Option(
@@ -149,7 +150,7 @@ def filter_challenge_cmd(
     """Write DATASET/challenge/: the samples of --split that meet the thresholds, and a report."""
     old = None if report_dir is None else report_dir / REPORT_JSON
     report = renamed_flag(report, old, "--report-dir DIR", "--report DIR/challenge.json")
-    report = DEFAULT_REPORT if report is None else report
+    report = dataset / DEFAULT_REPORT if report is None else report
     th = from_section(
         ChallengeThresholds,
         section("challenge", params),

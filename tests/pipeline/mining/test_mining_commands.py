@@ -235,3 +235,24 @@ def test_the_old_report_dir_flag_still_works_with_a_warning(dataset: Path, tmp_p
     assert result.exit_code == 2
     assert "pass --report DIR/challenge.json only" in result.stderr
     assert not (tmp_path / "a").exists() and not (tmp_path / "b.json").exists()
+
+
+def test_without_report_the_report_goes_beside_the_dataset(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """It went to reports/challenge/ under the current folder, which in a checkout
+    overwrote the files that DVC tracks (issue 15)."""
+    monkeypatch.chdir(tmp_path)
+    result = run(str(dataset))
+    assert result.exit_code == 0, result.output
+    assert not (tmp_path / "reports").exists()
+    report = dataset / "challenge" / "report"
+    assert json.loads((report / "challenge.json").read_text())["split"] == "test"
+    assert (report / "challenge_report.md").is_file()
+    assert f"report in {report / 'challenge.json'}" in " ".join(result.stderr.split())
+    # the subset still reads as shards, and a re-run replaces the folder whole
+    assert [p.name for p in (dataset / "challenge").glob("*.parquet")] == ["part-00000.parquet"]
+    assert run(str(dataset)).exit_code == 0
+    assert (report / "challenge.json").is_file()
+    args = ["validate", str(dataset), "--min-test-places", "30"]
+    assert runner.invoke(app, args).exit_code == 0
