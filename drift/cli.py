@@ -115,6 +115,47 @@ def _metrics_cfg(params: Path) -> Any:
     return from_section(MetricsConfig, _section("metrics", params))
 
 
+def _replace_other_run(
+    out: Path, model: str, ablate: str | None, cfg: Any, mcfg: Any, shards: Path, force: bool
+) -> None:
+    """A run folder holding another model's or config's run is replaced only with
+    ``force``, and then whole (checkpoints, logs and its eval_* folders), so that it never
+    mixes two runs. The same run again (a re-run, or after a kill) goes ahead."""
+    import dataclasses
+    import shutil
+
+    from drift.models.registry import CONFIG_FILE
+    from pipeline.errors import UsageError
+
+    try:
+        old = json.loads((out / CONFIG_FILE).read_text())
+    except (OSError, ValueError):
+        return
+    new = json.loads(
+        json.dumps(
+            {
+                "model": model,
+                "ablate": ablate,
+                "train_config": dataclasses.asdict(cfg),
+                "metrics_config": dataclasses.asdict(mcfg),
+                "shards": str(shards),
+            }
+        )
+    )
+    changed = [k for k in new if old.get(k) != new[k]]
+    if not changed:
+        return
+    if not force:
+        raise UsageError(
+            f"{out}: holds another run ({', '.join(changed)} differ); pass --force to replace "
+            "it (its eval_* folders go too), --resume to continue it, or another --out"
+        )
+    names = {"model.pt", "config.json", "stats.json", "last.pt", "train_summary.json", "dvclive"}
+    for path in sorted(out.iterdir()):  # what `drift train` and `drift eval` write, no more
+        if path.name in names or (path.is_dir() and path.name.startswith("eval_")):
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
 @handle_errors
 def train_cmd(
     shards: Path = typer.Argument(..., help="Shards directory (train/, meta/stats.json)."),
@@ -127,6 +168,11 @@ def train_cmd(
         help="A preset defined under train.presets (quick, long, paper; default: train.preset).",
     ),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.pt."),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Replace a run of another model or config in OUT (its eval_* folders go too).",
+    ),
     max_steps: int | None = typer.Option(
         None, "--max-steps", min=1, help="Cap on optimizer steps."
     ),
@@ -164,13 +210,18 @@ def train_cmd(
         max_steps=max_steps,
         device=device.value if device else None,
     )
+    mcfg = _metrics_cfg(params)
+    if not resume:
+        _replace_other_run(
+            out, model.value, ablate.value if ablate else None, cfg, mcfg, shards, force
+        )
     summary = train(
         shards,
         out,
         model.value,
         ablate.value if ablate else None,
         cfg,
-        _metrics_cfg(params),
+        mcfg,
         resume,
         nproc=nproc,
     )

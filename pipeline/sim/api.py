@@ -23,6 +23,7 @@ Nothing else in the pipeline imports this module: its only product is bag files.
 from __future__ import annotations
 
 import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -33,6 +34,7 @@ import pyarrow as pa
 
 from pipeline import __version__
 from pipeline.atomic import atomic_path, params_hash, write_json, write_table
+from pipeline.errors import UsageError
 from pipeline.sim.bagwriter import TOPICS, MultiBagWriter, bag_paths
 from pipeline.sim.config import FORMATS, SimConfig, world_stem
 from pipeline.sim.lidar import Lidar
@@ -254,12 +256,43 @@ def _up_to_date(cfg: SimConfig, out_dir: Path, digest: str) -> bool:
         return False
     if old.get("config_hash") != digest:
         return False
-    side = [
-        out_dir / "truth" / f"{world_stem(i)}.{s}"
-        for i in range(cfg.worlds)
-        for s in ("truth.parquet", "occupancy.npz")
-    ]
+    side = [p for i in range(cfg.worlds) for p in _truth_paths(out_dir, world_stem(i))]
     return all(p.exists() for p in [*_expected(cfg, out_dir), *side])
+
+
+def _replace_other_run(cfg: SimConfig, out_dir: Path, force: bool) -> None:
+    """A folder that holds another simulation's finished bags is replaced only with
+    ``force``, and then whole: its files that this run will not write are removed too, so
+    that the folder never mixes two runs. (A run that was cut short left no manifest, and
+    is resumed.)"""
+    manifest = out_dir / MANIFEST
+    try:
+        old = json.loads(manifest.read_text()).get("config", {})
+    except (OSError, ValueError):
+        return
+    new = json.loads(json.dumps(cfg.hash_dict()))  # as the manifest stores it
+    changed = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    if not changed:
+        return  # the same config: outputs missing, or another version of the tool
+    if not force:
+        shown = ", ".join(f"{k} {old.get(k)} -> {new.get(k)}" for k in changed[:3])
+        more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
+        raise UsageError(
+            f"{out_dir}: holds the bags of another simulation ({shown}{more}); pass "
+            "--force to replace them, or --out a new folder"
+        )
+    keep = set(_expected(cfg, out_dir))
+    keep |= {p for i in range(cfg.worlds) for p in _truth_paths(out_dir, world_stem(i))}
+    for i in range(int(old.get("worlds", 0))):
+        stem = world_stem(i)
+        for path in [*bag_paths(out_dir, stem).values(), *_truth_paths(out_dir, stem)]:
+            if path not in keep and path.exists():
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
+    manifest.unlink(missing_ok=True)
+
+
+def _truth_paths(out_dir: Path, stem: str) -> list[Path]:
+    return [out_dir / "truth" / f"{stem}.{s}" for s in ("truth.parquet", "occupancy.npz")]
 
 
 def simulate(
@@ -288,6 +321,7 @@ def simulate(
         if report is not None:
             write_json(Path(report), {"config_hash": digest, "up_to_date": True})
         return _expected(cfg, out_dir)
+    _replace_other_run(cfg, out_dir, force)
     # a stale manifest must not vouch for half-written outputs
     (out_dir / MANIFEST).unlink(missing_ok=True)
     if executor is None or executor.backend == "local":

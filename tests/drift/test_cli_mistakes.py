@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import TYPE_CHECKING
 
 from typer.testing import CliRunner
@@ -139,3 +140,43 @@ def test_a_max_steps_cap_that_does_not_bind_says_so(tmp_path: Path, tiny_dataset
     result = CliRunner().invoke(app, [*argv, "--out", str(tmp_path / "b"), "--max-steps", "2"])
     assert result.exit_code == 0, result.output
     assert "--max-steps" not in result.stderr
+
+
+def test_another_run_in_the_out_folder_needs_force(tmp_path: Path, tiny_dataset: Path) -> None:
+    """`train --out` on an existing run replaced model.pt and kept the old eval_* beside it
+    (issue 15): another model or config is refused, and --force replaces the run whole."""
+    from pathlib import Path as P
+
+    import yaml
+
+    from drift.cli import app
+
+    params = yaml.safe_load((P(__file__).resolve().parents[2] / "params.yaml").read_text())
+    quick = params["train"]["presets"]["quick"]
+    quick.update(epochs=1, stage1_epochs=1, batch_size=8, val_samples=8, val_every=1000)
+    quick["model"]["ssp"].update(hidden=16, layers=2, max_nodes=64, env_dim=32)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    run = tmp_path / "run"
+    argv = ["train", str(tiny_dataset), "--out", str(run), "--params", str(path)]
+    assert CliRunner().invoke(app, [*argv, "--model", "bc", "--max-steps", "2"]).exit_code == 0
+    (run / "eval_test").mkdir()
+    (run / "eval_test" / "metrics.json").write_text("{}")
+    (run / "notes.txt").write_text("mine")
+    # the same run again goes ahead (a plain re-run, or one after a kill)
+    assert CliRunner().invoke(app, [*argv, "--model", "bc", "--max-steps", "2"]).exit_code == 0
+    assert (run / "eval_test" / "metrics.json").is_file()
+    weights = (run / "model.pt").read_bytes()
+    # another model, or another step budget: refused, nothing touched
+    for other in (["--model", "dtg", "--max-steps", "2"], ["--model", "bc", "--max-steps", "3"]):
+        result = CliRunner().invoke(app, [*argv, *other])
+        assert result.exit_code == ExitCode.USAGE, result.output
+        line = result.stderr.strip().splitlines()[-1]
+        assert line.startswith(f"error: {run}: holds another run (")
+        assert "pass --force to replace it" in line
+        assert (run / "model.pt").read_bytes() == weights
+    # --force replaces it whole: the old eval_* goes, the user's own file stays
+    result = CliRunner().invoke(app, [*argv, "--model", "dtg", "--max-steps", "2", "--force"])
+    assert result.exit_code == 0, result.output
+    assert not (run / "eval_test").exists() and (run / "notes.txt").read_text() == "mine"
+    assert json.loads((run / "config.json").read_text())["model"] == "dtg"

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 import json
 from typing import TYPE_CHECKING
 
@@ -181,6 +182,35 @@ def test_force_and_format_subset(tmp_path: Path) -> None:
     again = simulate(cfg, tmp_path, force=True)
     assert again == first and first[0].stat().st_mtime_ns != mtime
     assert first[0].read_bytes() == data  # deterministic: the same bytes again
+
+
+def test_another_simulation_is_replaced_only_with_force(tmp_path: Path) -> None:
+    """`simulate` replaced a 60 s bag with a 10 s one without a word (issue 15)."""
+    from pipeline.errors import UsageError
+
+    two = SimConfig(seed=3, worlds=2, duration_s=0.5, formats=("mcap", "bag"))
+    first = simulate(two, tmp_path)
+    before = {p: p.read_bytes() for p in first}
+    one = dataclasses.replace(two, worlds=1, duration_s=0.3, formats=("mcap",))
+    with pytest.raises(UsageError) as err:
+        simulate(one, tmp_path)
+    msg = str(err.value)
+    assert msg.startswith(f"{tmp_path}: holds the bags of another simulation (")
+    assert "duration_s 0.5 -> 0.3" in msg and "pass --force to replace them" in msg
+    assert {p: p.read_bytes() for p in first} == before  # nothing touched
+    # --force replaces the run whole: the old run's other bags and truth files go
+    (only,) = simulate(one, tmp_path, force=True)
+    left = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file())
+    assert left == [
+        MANIFEST,
+        "truth/world_000.occupancy.npz",
+        "truth/world_000.truth.parquet",
+        "world_000.mcap",
+    ]
+    assert only.read_bytes() != before[first[0]]
+    # a run cut short (no manifest) is resumed, not refused
+    (tmp_path / MANIFEST).unlink()
+    assert simulate(two, tmp_path) == first
 
 
 def test_padded_point_layout(tmp_path: Path) -> None:

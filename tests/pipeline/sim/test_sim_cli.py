@@ -35,6 +35,15 @@ def test_simulate_writes_requested_formats_and_prints_paths(tmp_path: Path) -> N
     manifest = json.loads((out / "sim_manifest.json").read_text())
     assert manifest["config"]["seed"] == 5
     assert manifest["worlds"][0]["message_counts"]["/velodyne_points"] == 5
+    # another duration into the same folder: refused in one line, then --force replaces it
+    shorter = [a if a != "0.5" else "0.3" for a in args]
+    result = CliRunner().invoke(app, shorter)
+    assert result.exit_code == 2
+    assert result.stderr.strip().splitlines() == [
+        f"error: {out}: holds the bags of another simulation (duration_s 0.5 -> 0.3); pass "
+        "--force to replace them, or --out a new folder"
+    ]
+    assert CliRunner().invoke(app, [*shorter, "--force"]).exit_code == 0
 
 
 def test_simulate_outputs_hold_no_timings_and_repeat_byte_for_byte(tmp_path: Path) -> None:
