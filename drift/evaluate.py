@@ -42,6 +42,7 @@ from drift.models.reference import LINE, Refined, StraightLine
 from drift.models.registry import planner_from_checkpoint
 from drift.refine import RefineConfig
 from drift.train import resolve_device
+from pipeline.cliutil import progress
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -199,6 +200,7 @@ def predict(
     *,
     seed: int | None = None,
     nodes: bool = False,
+    label: str = "plan",
 ) -> dict[str, Any]:
     """Plans for every row of ``ds``; returns predictions, GT, goals, obstacles, clouds, ids.
 
@@ -211,21 +213,24 @@ def predict(
         k: [] for k in ("pred", "gt", "goal", "ids", "obst", "points", "nodes")
     }
     owner = _encoder_owner(planner) if nodes else None
-    for batch, ids, own in loader:
-        b = batch_to(batch, device)
-        with _recorded_encodings(owner) as encodings:
-            pred = planner.sample(b, sampler=cfg.sampler, steps=cfg.steps, generator=gen)
-        out["pred"].append(pred.cpu().numpy())
-        out["gt"].append(batch["traj"].numpy())
-        out["goal"].append(batch["goal"].numpy())
-        out["ids"].extend(ids)
-        out["obst"].extend(own)
-        out["points"].extend(
-            p[m] for p, m in zip(batch["points"].numpy(), batch["points_mask"].numpy(), strict=True)
-        )
-        if nodes:
-            xy = _node_xy(planner, b, encodings[0]) if encodings else None
-            out["nodes"].extend(xy if xy is not None else [None] * len(ids))
+    bar = progress()
+    task = bar.add_task(label, total=len(loader))
+    with bar:
+        for batch, ids, own in loader:
+            b = batch_to(batch, device)
+            with _recorded_encodings(owner) as encodings:
+                pred = planner.sample(b, sampler=cfg.sampler, steps=cfg.steps, generator=gen)
+            out["pred"].append(pred.cpu().numpy())
+            out["gt"].append(batch["traj"].numpy())
+            out["goal"].append(batch["goal"].numpy())
+            out["ids"].extend(ids)
+            out["obst"].extend(own)
+            pts, pmask = batch["points"].numpy(), batch["points_mask"].numpy()
+            out["points"].extend(p[m] for p, m in zip(pts, pmask, strict=True))
+            if nodes:
+                xy = _node_xy(planner, b, encodings[0]) if encodings else None
+                out["nodes"].extend(xy if xy is not None else [None] * len(ids))
+            bar.advance(task)
     return {
         "pred": np.concatenate(out["pred"]),
         "gt": np.concatenate(out["gt"]),
@@ -277,7 +282,9 @@ def plan_spread(
     k = min(cfg.spread_samples, len(first))
     if k <= 0:
         return None
-    again = predict(planner, Subset(ds, range(k)), cfg, dev, seed=cfg.seed + 1)["pred"]
+    again = predict(
+        planner, Subset(ds, range(k)), cfg, dev, seed=cfg.seed + 1, label="plan spread (seed + 1)"
+    )["pred"]
     return float(np.linalg.norm(again - first[:k], axis=-1).mean())
 
 
@@ -367,7 +374,8 @@ def evaluate(
     if cap is not None and len(full) > cap:
         keep = sorted({int(i) for i in np.linspace(0, len(full) - 1, cap).round()})
         ds = Subset(ds, keep)
-    res = predict(planner, ds, cfg, device, nodes=True)
+    what = f"eval {meta.get('model')}{'-' + str(meta['ablate']) if meta.get('ablate') else ''}"
+    res = predict(planner, ds, cfg, device, nodes=True, label=f"{what} {split}")
     values = M.per_sample(res["pred"], res["gt"], res["goal"], res["obst"], mcfg)
     summary = M.summarize(values, mcfg)
     horizon = res["gt"].shape[1]

@@ -48,10 +48,10 @@ class _Progress(Progress):
     task every :data:`LOG_EVERY_S` seconds and when it completes (rich itself shows
     nothing there until the end). A task's ``loss`` field, when set, is shown too."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, log: bool = False, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._logged: dict[Any, float] = {}
-        self._log = not self.disable and not self.console.is_terminal
+        self._log = log
 
     def update(self, task_id: Any, *args: Any, **kwargs: Any) -> None:
         super().update(task_id, *args, **kwargs)
@@ -89,6 +89,7 @@ class _Progress(Progress):
 def progress() -> Progress:
     """A rich progress bar on stderr (silent with DRIFT_NO_PROGRESS; plain lines every
     few seconds when stderr is not a terminal)."""
+    quiet = bool(os.environ.get("DRIFT_NO_PROGRESS"))
     return _Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -98,7 +99,10 @@ def progress() -> Progress:
         _LossColumn(),
         console=err_console,
         transient=True,
-        disable=bool(os.environ.get("DRIFT_NO_PROGRESS")),
+        # without a terminal rich draws nothing useful (a blank line when it stops): the
+        # plain lines of _Progress take over
+        disable=quiet or not err_console.is_terminal,
+        log=not quiet and not err_console.is_terminal,
     )
 
 

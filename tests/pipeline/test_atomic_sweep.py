@@ -86,3 +86,7 @@ def test_progress_prints_plain_lines_without_a_terminal(
     # the first update, then (within the hour) only the completion
     assert lines[0].startswith("train drift: 1/3, loss 0.5 (")
     assert lines[-1].startswith("train drift: 3/3, loss 0.1667 (") and len(lines) == 2
+    # and rich itself draws nothing there: map printed a blank line per finished bar
+    with cu.progress() as bar:
+        bar.add_task("map ground", total=1)
+    assert capsys.readouterr().err == ""
