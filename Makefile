@@ -47,7 +47,7 @@ lint: install
 	$(VENV)/bin/mypy pipeline drift schemas
 
 pytest: install
-	$(VENV)/bin/pytest -n 2 -q
+	$(VENV)/bin/pytest -n 2 -q --durations=15
 
 test: lint pytest
 
