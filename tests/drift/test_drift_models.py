@@ -348,19 +348,29 @@ def test_refined_planner_reports_its_base_planners_nodes(
     tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]
 ) -> None:
     """The eval's node diagnostics (encoder_visibility) of a refined goal-frame DRIFT: the
-    nodes its base planner encodes, turned back to the local frame, not the nodes of an
-    unturned batch."""
-    from drift.evaluate import _node_xy
+    nodes its base planner encodes while planning, turned back to the local frame, not the
+    nodes of an unturned batch."""
+    from drift.evaluate import _encoder_owner, _node_xy, _recorded_encodings
     from drift.models.reference import Refined
     from drift.refine import RefineConfig
 
     base = build_planner("drift", None, {**SMALL, "goal_frame": True}, load_stats(tiny_dataset))
     base.eval()
+
+    def planned_nodes(planner: Any) -> Any:
+        # what drift eval does: record the encoding that sample() computes, once
+        with _recorded_encodings(_encoder_owner(planner)) as seen:
+            planner.sample(tiny_batch, steps=2, generator=torch.Generator().manual_seed(0))
+        assert len(seen) == 1
+        return _node_xy(planner, tiny_batch, seen[0])
+
     with torch.no_grad():
-        want = _node_xy(base, tiny_batch)
-        got = _node_xy(Refined(base, RefineConfig()), tiny_batch)
+        want = planned_nodes(base)
+        refined = Refined(base, RefineConfig())
+        got = planned_nodes(refined)
         work, rot = base.frame_in(tiny_batch)
         enc = base.encode(work)
+    assert "encode" not in vars(base)  # the recording is undone
     assert want is not None and got is not None
     for w, g in zip(want, got, strict=True):
         np.testing.assert_array_equal(w, g)
