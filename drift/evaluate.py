@@ -107,8 +107,13 @@ def data_config_for(meta: dict[str, Any], mcfg: M.MetricsConfig) -> DataConfig:
     )
 
 
+#: what a row's scene is (drift.data.scene_arrays): swapped whole by SceneShuffled
+SCENE_KEYS = ("points", "points_frame", "points_hag", "points_obst", "obstacles")
+
+
 class SceneShuffled(Dataset[dict[str, Any]]):
-    """``ds`` with every row's cloud (points, frames, obstacles) taken from another anchor.
+    """``ds`` with every row's cloud (points, frames, heights above ground, obstacle flags,
+    obstacles) taken from another anchor.
 
     Rows of one anchor share a cloud (they differ by goal), so the swap is a seeded
     derangement of the anchors: each anchor gets the cloud of the next one in a random
@@ -135,7 +140,9 @@ class SceneShuffled(Dataset[dict[str, Any]]):
         row = dict(self.ds[i])
         donor = self.ds[int(self.donor[i])]
         row["own_obstacles"] = row["obstacles"]
-        for key in ("points", "points_frame", "obstacles"):
+        # every per-point array of the cloud moves with it: the heights above ground and
+        # obstacle flags (the pillar nodes' features) are index-aligned with the points
+        for key in SCENE_KEYS:
             row[key] = donor[key]
         return row
 

@@ -59,8 +59,11 @@ def test_scene_shuffle_swaps_every_anchor_and_keeps_its_own_obstacles(tiny_datas
     for i in range(len(ds)):
         row, own = sh[i], ds[i]
         donor = ds[int(sh.donor[i])]
-        assert np.array_equal(row["points"], donor["points"])
-        assert np.array_equal(row["obstacles"], donor["obstacles"])
+        # the whole scene moves: the per-point heights and obstacle flags that the pillar
+        # nodes read stay aligned with the points (they were the row's own before)
+        for key in ("points", "points_frame", "points_hag", "points_obst", "obstacles"):
+            assert np.array_equal(row[key], donor[key]), key
+        assert len(row["points_hag"]) == len(row["points"])
         assert np.array_equal(row["own_obstacles"], own["obstacles"])
         assert np.array_equal(row["goal"], own["goal"])
         assert not np.array_equal(row["points"], own["points"])
