@@ -121,6 +121,16 @@ class MapConfig:
 
 def _register_outputs(folder: ExtractFolder, register_root: Path) -> tuple[Path, dict[str, Any]]:
     reg_dir = Path(register_root) / folder.bag_id
+    root = Path(register_root)
+    if not root.is_dir():
+        raise InputNotFoundError(
+            f"{root}: no such folder; pass the output root of 'drift-data register' (its --out)"
+        )
+    if (reg_dir / MANIFEST).is_file() or (root / MANIFEST).is_file():
+        raise InputNotFoundError(
+            f"{root}: holds extract folders, not registrations; pass the output root of "
+            "'drift-data register' (its --out, e.g. register) as the first argument"
+        )
     if not (reg_dir / POSES_FILE).is_file() or not (reg_dir / REGISTER_REPORT).is_file():
         raise InputNotFoundError(
             f"{reg_dir}: no registered poses for extract folder {folder.path}; "

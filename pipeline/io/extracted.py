@@ -214,6 +214,11 @@ def extract_folders(root: Path) -> list[ExtractFolder]:
     root = Path(root)
     if (root / MANIFEST).is_file():
         return [ExtractFolder(root)]
+    if root.is_file():
+        hint = root.parent if (root.parent / MANIFEST).is_file() else "an extract/ root"
+        raise InputNotFoundError(
+            f"{root}: is a file, not an extract folder; pass the folder ({hint})"
+        )
     if not root.is_dir():
         raise InputNotFoundError(f"{root}: no such folder; run 'drift-data extract' first")
     found = [ExtractFolder(p) for p in sorted(root.iterdir()) if (p / MANIFEST).is_file()]

@@ -156,9 +156,25 @@ def test_map_refuses_unregistered_bag(extract_factory: Callable[..., Path], tmp_
         InputNotFoundError, match=r"no registered poses for extract folder .*0123abcd_testbag"
     ):
         build_map(ExtractFolder(folder), tmp_path / "register", tmp_path / "map", MapConfig())
-    r = runner.invoke(app, ["map", str(tmp_path / "nowhere"), "--extract", str(folder.parent)])
+    r = runner.invoke(app, ["map", str(tmp_path / "register"), "--extract", str(folder.parent)])
     assert r.exit_code == ExitCode.NOT_FOUND
     assert "no registered poses" in r.stderr and "run 'drift-data register" in r.stderr
+    # a root that does not exist, or the extract root in its place: advice that fits
+    r = runner.invoke(app, ["map", str(tmp_path / "nowhere"), "--extract", str(folder.parent)])
+    assert r.exit_code == ExitCode.NOT_FOUND
+    assert r.stderr.strip() == (
+        f"error: {tmp_path / 'nowhere'}: no such folder; pass the output root of "
+        "'drift-data register' (its --out)"
+    )
+    r = runner.invoke(app, ["map", str(folder.parent), "--extract", str(folder.parent)])
+    assert r.exit_code == ExitCode.NOT_FOUND
+    assert "holds extract folders, not registrations" in r.stderr
+    assert "--out" not in r.stderr.split(";")[0]
+    # register given a file inside an extract folder names the folder to pass
+    scans = folder / "scans.parquet"
+    r = runner.invoke(app, ["register", str(scans), "--out", str(tmp_path / "reg")])
+    assert r.exit_code == ExitCode.NOT_FOUND
+    assert f"{scans}: is a file, not an extract folder; pass the folder ({folder})" in r.stderr
 
 
 def test_map_without_free_space_around_robot_is_an_error(
