@@ -134,6 +134,37 @@ def targets(results: dict[str, Any], profile: str, runs: Path | None) -> list[di
     return rows
 
 
+def orderings(results: dict[str, Any], runs: Path) -> list[dict[str, Any]]:
+    """Every row's test ISR, PCR_line_hits, FDE and Jerk minus DRIFT's, with paired 95 %
+    intervals: which of the paper's orderings hold beyond resampling noise."""
+    test = results["test"]
+    base = _per_sample(runs, "drift") if "drift" in test else None
+    out: list[dict[str, Any]] = []
+    if base is None:
+        return out
+    for slug, row in test.items():
+        if slug == "drift":
+            continue
+        path = runs / str(row.get("run", slug)) / "eval_test" / "per_sample.parquet"
+        if not path.is_file():
+            continue
+        RUN_OF.setdefault(slug, str(row.get("run", slug)))
+        other = _per_sample(runs, slug)
+        if other is None or not np.array_equal(other["sample_id"], base["sample_id"]):
+            continue
+        entry: dict[str, Any] = {"row": slug}
+        for metric in ("ISR", "PCR_line_hits", "FDE", "Jerk"):
+            diff = _figure(other, metric, np.arange(len(other["fde"]))) - _figure(
+                base, metric, np.arange(len(base["fde"]))
+            )
+            entry[metric] = {
+                "minus_drift": round(diff, 4),
+                "interval_95": _boot(other, metric, base),
+            }
+        out.append(entry)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", choices=("quick", "bench"), default="quick")
@@ -150,9 +181,18 @@ def main() -> None:
             f"{r['target']}: {r['measured']:g}{ci} (target {r['op']} {r['goal']:g}): "
             f"{'met' if r['met'] else 'not met'}"
         )
+    order = orderings(results, args.runs) if args.runs is not None else []
+    for o in order:
+        parts = [
+            f"{m} {o[m]['minus_drift']:+.3g} [{o[m]['interval_95'][0]:+.3g}, "
+            f"{o[m]['interval_95'][1]:+.3g}]"
+            for m in ("ISR", "PCR_line_hits", "FDE", "Jerk")
+        ]
+        print(f"{o['row']} minus DRIFT: " + "; ".join(parts))
     out = args.out or ROOT / "bench" / "out" / f"targets_{args.profile}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"profile": args.profile, "targets": rows}, indent=2) + "\n")
+    body = {"profile": args.profile, "targets": rows, "minus_drift": order}
+    out.write_text(json.dumps(body, indent=2) + "\n")
 
 
 if __name__ == "__main__":
