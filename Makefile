@@ -7,6 +7,10 @@ BIN = $(abspath $(VENV))/bin
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 export DVC_NO_ANALYTICS := 1
+# .dvc/config's site_cache_dir is relative, which DVC reads against the current folder:
+# `dvc exp run --temp` / `--queue` run in another folder and then fail with "unable to
+# open database file". An absolute path through the environment wins over the config.
+export DVC_SITE_CACHE_DIR := $(abspath .dvc/site_cache)
 export RAY_USAGE_STATS_ENABLED := 0
 export MPLBACKEND := Agg
 
