@@ -113,15 +113,11 @@ def test_eval_without_out_writes_next_to_its_input(
     assert (tmp_path / "runs" / "line" / "eval_test_refined" / "per_sample.parquet").is_file()
 
 
-def test_a_max_steps_cap_that_does_not_bind_says_so(tmp_path: Path, tiny_dataset: Path) -> None:
-    """``--max-steps 20`` used to train 15 steps without a word when the epochs ran out
-    first (issue 15): the run says how many it trained and what to raise."""
-    import json
+def _one_epoch_params(tmp_path: Path) -> Path:
+    """The shipped params with a quick preset of one epoch and a small encoder."""
     from pathlib import Path as P
 
     import yaml
-
-    from drift.cli import app
 
     params = yaml.safe_load((P(__file__).resolve().parents[2] / "params.yaml").read_text())
     quick = params["train"]["presets"]["quick"]
@@ -129,6 +125,15 @@ def test_a_max_steps_cap_that_does_not_bind_says_so(tmp_path: Path, tiny_dataset
     quick["model"]["ssp"].update(hidden=16, layers=2, max_nodes=64, env_dim=32)
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(params))
+    return path
+
+
+def test_a_max_steps_cap_that_does_not_bind_says_so(tmp_path: Path, tiny_dataset: Path) -> None:
+    """``--max-steps 20`` used to train 15 steps without a word when the epochs ran out
+    first (issue 15): the run says how many it trained and what to raise."""
+    from drift.cli import app
+
+    path = _one_epoch_params(tmp_path)
     argv = ["train", str(tiny_dataset), "--model", "bc", "--params", str(path)]
     result = CliRunner().invoke(app, [*argv, "--out", str(tmp_path / "a"), "--max-steps", "50"])
     assert result.exit_code == 0, result.output
@@ -145,18 +150,9 @@ def test_a_max_steps_cap_that_does_not_bind_says_so(tmp_path: Path, tiny_dataset
 def test_another_run_in_the_out_folder_needs_force(tmp_path: Path, tiny_dataset: Path) -> None:
     """`train --out` on an existing run replaced model.pt and kept the old eval_* beside it
     (issue 15): another model or config is refused, and --force replaces the run whole."""
-    from pathlib import Path as P
-
-    import yaml
-
     from drift.cli import app
 
-    params = yaml.safe_load((P(__file__).resolve().parents[2] / "params.yaml").read_text())
-    quick = params["train"]["presets"]["quick"]
-    quick.update(epochs=1, stage1_epochs=1, batch_size=8, val_samples=8, val_every=1000)
-    quick["model"]["ssp"].update(hidden=16, layers=2, max_nodes=64, env_dim=32)
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(params))
+    path = _one_epoch_params(tmp_path)
     run = tmp_path / "run"
     argv = ["train", str(tiny_dataset), "--out", str(run), "--params", str(path)]
     assert CliRunner().invoke(app, [*argv, "--model", "bc", "--max-steps", "2"]).exit_code == 0
