@@ -14,7 +14,7 @@ export DVC_SITE_CACHE_DIR := $(abspath .dvc/site_cache)
 export RAY_USAGE_STATS_ENABLED := 0
 export MPLBACKEND := Agg
 
-.PHONY: repro test lint pytest install sysdeps clean readme
+.PHONY: repro test lint pytest install sysdeps clean readme lock
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -30,10 +30,10 @@ sysdeps:
 	fi
 
 # Reinstall only when the project definition changes.
-$(STAMP): pyproject.toml | $(PY)
+$(STAMP): pyproject.toml requirements.lock | $(PY)
 	$(MAKE) sysdeps
 	$(PIP) install --quiet torch==2.13.0
-	$(PIP) install --quiet -e '.[dev]'
+	$(PIP) install --quiet -c requirements.lock -e '.[dev]'
 	# Ouster packet decoding (pipeline/io/packets.py). ouster-sdk 1.0.1's metadata pins
 	# rosbags==0.9.23 and click<8.1.8, which would downgrade the project's rosbags>=0.10;
 	# its packet decoding needs only numpy, so it is installed without its pins.
@@ -57,6 +57,11 @@ test: lint pytest
 
 readme: install
 	PATH="$(BIN):$$PATH" $(BIN)/drift report --readme
+
+# the installed versions, after a change to pyproject.toml's dependencies
+lock: install
+	{ sed -n '1,3p' requirements.lock; $(PIP) freeze --exclude-editable | sed 's/^torch==\([^+]*\)+.*/torch==\1/'; } > requirements.lock.tmp
+	mv requirements.lock.tmp requirements.lock
 
 clean:
 	rm -rf $(VENV)
