@@ -337,6 +337,8 @@ def register_bag(
             "acceptance_rate": counts[SOURCE_ICP] / n_icp_tried if n_icp_tried else None,
             "median_fitness": _nanmedian(fitness),
             "median_rmse_m": _nanmedian(rmse),
+            # local-map windows restarted after a run of rejected scans
+            "window_restarts": icp.restarts if icp is not None else 0,
         },
         "map_points": len(vmap),
         # T_base_lidar per LiDAR frame, so later stages move scans exactly as here

@@ -206,7 +206,15 @@ class LocalMapIcp:
     The window holds at most ``local_map_keyframes`` voxelized scans, so memory
     stays flat in the bag length; the target (with normals) is rebuilt only when
     a keyframe is added, which keeps the per-scan cost to one ICP call.
+
+    A scan whose ICP was rejected is not added: its pose is only the odometry guess,
+    and a misplaced keyframe would pull the next scans towards it. After
+    ``RESTART_AFTER_REJECTED`` rejections in a row the window no longer describes
+    where the robot is (it drove out of it, or the scene changed), so it restarts
+    from the current scan at its guessed pose.
     """
+
+    RESTART_AFTER_REJECTED = 5
 
     def __init__(self, cfg: IcpConfig, seed: int = 0, threads: int = 1) -> None:
         self.cfg = cfg
@@ -214,6 +222,8 @@ class LocalMapIcp:
         self._frames: deque[np.ndarray] = deque(maxlen=cfg.local_map_keyframes)
         self._target: IcpTarget | None = None
         self._last_key: np.ndarray | None = None
+        self._rejected_in_row = 0
+        self.restarts = 0  # windows restarted after RESTART_AFTER_REJECTED rejections
         self._rng = np.random.default_rng(seed)
 
     def prepare(self, points: np.ndarray) -> np.ndarray:
@@ -249,6 +259,14 @@ class LocalMapIcp:
             result = IcpResult(
                 pose if ok else guess, float(reg.fitness), float(reg.inlier_rmse), accepted=ok
             )
+            if not ok:
+                self._rejected_in_row += 1
+                if self._rejected_in_row < self.RESTART_AFTER_REJECTED:
+                    return result
+                self._frames.clear()
+                self._last_key = None
+                self.restarts += 1
+        self._rejected_in_row = 0
         self._maybe_add_keyframe(scan_vox, result.pose)
         return result
 

@@ -48,6 +48,34 @@ def test_icp_rejects_implausible_correction_and_keeps_guess() -> None:
     np.testing.assert_array_equal(res.pose, guess)
 
 
+def test_rejected_scan_is_not_added_and_the_window_restarts_after_a_run_of_them() -> None:
+    boxes = structured_scene()
+    ext = lidar_extrinsic()
+    icp = LocalMapIcp(RegisterConfig(max_correction_m=0.05).icp_config())
+    t0 = planar_pose(-6.0, 0.0, 0.0) @ ext
+    icp.register(icp.prepare(ray_cast(t0, boxes, n_azimuth=720)), t0)
+    assert len(icp._frames) == 1
+    t1 = planar_pose(-4.5, 0.0, 0.0) @ ext  # past keyframe_dist_m: a keyframe if accepted
+    far_off = planar_pose(0.3, 0.0, 0.0) @ t1
+    scan1 = icp.prepare(ray_cast(t1, boxes, n_azimuth=720))
+    target, first = icp._target, icp._frames[0]
+    for i in range(icp.RESTART_AFTER_REJECTED - 1):
+        res = icp.register(scan1, far_off)
+        assert not res.accepted
+        # the misplaced scan stays out: the window and its target are unchanged
+        assert len(icp._frames) == 1 and icp._frames[0] is first and icp._target is target, i
+    res = icp.register(scan1, far_off)
+    assert not res.accepted and icp.restarts == 1
+    # the window now holds only this scan, at its guessed pose
+    assert len(icp._frames) == 1 and icp._target is not target
+    np.testing.assert_allclose(icp._last_key, far_off)
+    # an accepted scan is added as before (it moved past keyframe_dist_m again)
+    t2 = planar_pose(-3.0, 0.0, 0.0) @ ext
+    guess2 = planar_pose(0.3, 0.0, 0.0) @ t2  # consistent with the restarted window's offset
+    res = icp.register(icp.prepare(ray_cast(t2, boxes, n_azimuth=720)), guess2)
+    assert res.accepted and len(icp._frames) == 2
+
+
 def test_voxel_map_keeps_one_point_per_voxel_and_stays_bounded() -> None:
     rng = np.random.default_rng(0)
     vm = VoxelMap(0.5, merge_fraction=0.1)
