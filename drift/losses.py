@@ -43,6 +43,9 @@ class LossWeights:
             only, the paper's form).
         aux_t_power: DRIFT weights imit/smooth/coll of a row by ᾱ_t to this power (0: the
             paper's equal weights).
+        jerk: weight of L_jerk (not in the paper; 0 leaves it out): the mean squared third
+            difference of the waypoints, what the jerk metric measures and L_smooth's
+            turning angles do not (uneven spacing along a straight plan).
     """
 
     simple: float = 1.0
@@ -56,6 +59,7 @@ class LossWeights:
     xi: float = 1e-6
     coll_step_m: float | None = 0.1
     aux_t_power: float = 0.5
+    jerk: float = 0.0
 
     def stage(self, stage: int) -> dict[str, float]:
         """Weights of curriculum ``stage`` 1 (imitation) or 2 (refinement)."""
@@ -65,6 +69,7 @@ class LossWeights:
             "imit": self.imit,
             "smooth": self.smooth * (self.stage2_smooth_mult if two else 1.0),
             "coll": self.coll * (self.stage2_coll_mult if two else 1.0),
+            "jerk": self.jerk,
         }
 
 
@@ -139,6 +144,17 @@ def l_smooth(traj: torch.Tensor, xi: float = 1e-6, w: torch.Tensor | None = None
     num = (v[:, :-1] * v[:, 1:]).sum(-1)
     den = v[:, :-1].norm(dim=-1) * v[:, 1:].norm(dim=-1) + xi
     return _mean((1 - num / den).mean(dim=1), w)
+
+
+def l_jerk(traj: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared third difference of the waypoints, origin prepended (m²).
+
+    Divided by dt³ it is the jerk that :func:`drift.metrics.jerk` scores; the metric's
+    finite differences run over the same points.
+    """
+    full = torch.cat([traj.new_zeros(traj.shape[0], 1, 2), traj], dim=1)
+    d3 = full[:, 3:] - 3 * full[:, 2:-1] + 3 * full[:, 1:-2] - full[:, :-3]
+    return _mean(d3.square().sum(-1).mean(dim=1), w)
 
 
 def densify_path(traj: torch.Tensor, step_m: float, max_seg_m: float = 2.0) -> torch.Tensor:

@@ -228,6 +228,8 @@ class DriftPlanner(Planner):
             "smooth": L.l_smooth(pred, lw.xi, aux_w),
             "coll": L.l_coll(pred, obst, omask, lw.r_safe, lw.coll_step_m, aux_w),
         }
+        if lw.jerk > 0:
+            out["jerk"] = L.l_jerk(pred, aux_w)
         out["loss"] = sum((w.get(k, 0.0) * v for k, v in out.items()), x0.new_zeros(()))
         return out
 

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from drift import losses as L
@@ -65,3 +66,24 @@ def test_curriculum_raises_coll_threefold() -> None:
     s1, s2 = w.stage(1), w.stage(2)
     assert s2["coll"] == 3 * s1["coll"] and s2["smooth"] == 2 * s1["smooth"]
     assert s1["imit"] == s2["imit"] and s1["simple"] == s2["simple"]
+
+
+def test_l_jerk_is_the_metrics_jerk_squared_and_zero_on_even_spacing() -> None:
+    from drift import metrics as M
+
+    even = torch.stack([torch.arange(1, 17, dtype=torch.float32), torch.zeros(16)], -1)[None]
+    assert float(L.l_jerk(even)) == 0.0
+    # uneven spacing along the same straight line: no turning (L_smooth ~ 0), but jerk
+    x = torch.cumsum(torch.tensor([1.0, 1.2] * 8), 0)
+    uneven = torch.stack([x, torch.zeros(16)], -1)[None]
+    assert float(L.l_smooth(uneven)) < 1e-6
+    got = float(L.l_jerk(uneven))
+    d3 = np.diff(M.with_origin(uneven.numpy()), n=3, axis=1)
+    assert got == pytest.approx(float((d3**2).sum(-1).mean()), rel=1e-6)
+    assert got > 0
+    # its gradient evens the spacing out
+    traj = uneven.clone().requires_grad_(True)
+    L.l_jerk(traj).backward()
+    stepped = traj.detach() - 0.05 * traj.grad
+    assert float(L.l_jerk(stepped)) < got
+    assert float(M.jerk(stepped.numpy(), 0.1)[0]) < float(M.jerk(uneven.numpy(), 0.1)[0])
