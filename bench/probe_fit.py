@@ -95,6 +95,7 @@ def _score(planner: Any, rows: list[dict[str, Any]], mcfg: Any, seed: int) -> di
         "ISR": round(float(res["ISR"]), 2),
         "PCR": round(float(res["PCR"]), 2),
         "FDE": round(float(res["FDE"]), 3),
+        "Jerk": round(float(res["Jerk"]), 2),
         "line_hits": int(_line_hits(rows, mcfg).sum()),
         **{k: None if split[k] is None else round(float(split[k]), 2) for k in _SPLIT_KEYS},
     }
