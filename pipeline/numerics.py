@@ -76,9 +76,9 @@ def pin() -> bool:
 
 def status() -> dict[str, object]:
     """What this process runs on: for run reports (never for data files)."""
-    import numpy as np
-
     import importlib
+
+    import numpy as np
 
     try:
         umath = importlib.import_module("numpy._core._multiarray_umath")

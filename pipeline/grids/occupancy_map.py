@@ -48,7 +48,8 @@ class OccupancyMap:
     def cell_to_world(self, iyx: np.ndarray) -> np.ndarray:
         """(…, 2) (iy, ix) -> (…, 2) world xy of the cell centres."""
         iyx = np.asarray(iyx, dtype=np.float64)
-        return self.origin + (iyx[..., ::-1] + 0.5) * self.resolution
+        xy: np.ndarray = self.origin + (iyx[..., ::-1] + 0.5) * self.resolution
+        return xy
 
     def inside(self, iyx: np.ndarray) -> np.ndarray:
         iyx = np.asarray(iyx)
