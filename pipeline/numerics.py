@@ -14,7 +14,9 @@ picks a kernel per CPU (SkylakeX on AVX-512, Haswell on AVX2).
 the path every AVX2 x86-64 machine takes anyway. It only sets environment variables, so
 it must run before numpy is first imported: ``pipeline/__init__.py`` calls it, and
 ``drift-data`` / ``drift`` import this package before numpy. Child processes (DVC's
-stage shells, Ray's local workers, DataLoader workers) inherit the variables.
+stage shells, DataLoader workers, and the workers of the local Ray cluster that
+``--executor ray`` starts) inherit the variables. The workers of a cluster joined with
+``--address`` do not: start that cluster with the two variables set.
 
 It leaves alone:
 
@@ -26,8 +28,8 @@ It leaves alone:
   differ from other machines').
 
 Not covered: Open3D and PyTorch kernels, and library versions (``requirements.lock`` pins
-those for ``make``). Same machine, same versions: the bytes are the same with or without
-the pin (``tests/e2e/test_determinism.py``).
+those for ``make``). The pin changes the bytes on an AVX-512 machine (that is its point);
+two runs on one machine agree with it as without it (``tests/e2e/test_determinism.py``).
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ import platform
 import sys
 
 OPT_OUT_ENV = "DRIFT_NATIVE_SIMD"
-# numpy >= 2.0's names of the AVX-512 dispatch groups; names a numpy does not know, or a
-# CPU does not have, are ignored by numpy
+# numpy >= 2.0's names of the AVX-512 dispatch groups (pyproject.toml asks for numpy >= 2);
+# names a CPU does not have are ignored by numpy
 NUMPY_DISABLED = "X86_V4 AVX512_ICL AVX512_SPR"
 OPENBLAS_CORE = "Haswell"
 
@@ -75,20 +77,15 @@ def pin() -> bool:
 
 
 def status() -> dict[str, object]:
-    """What this process runs on: for run reports (never for data files)."""
-    import importlib
-
+    """The numeric path this process runs on, for a diagnosis (``python -c "import pipeline;
+    print(pipeline._numerics.status())"``) and tests; it imports numpy."""
     import numpy as np
+    from numpy._core._multiarray_umath import __cpu_features__
 
-    try:
-        umath = importlib.import_module("numpy._core._multiarray_umath")
-    except ImportError:  # numpy < 2
-        umath = importlib.import_module("numpy.core._multiarray_umath")
-    feats: dict[str, bool] = umath.__cpu_features__
     return {
         "pinned": _PINNED,
         "numpy": np.__version__,
-        "numpy_avx512": bool(feats.get("X86_V4", feats.get("AVX512F", False))),
+        "numpy_avx512": bool(__cpu_features__.get("X86_V4", False)),
         "NPY_DISABLE_CPU_FEATURES": os.environ.get("NPY_DISABLE_CPU_FEATURES"),
         "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
     }
