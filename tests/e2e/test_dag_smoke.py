@@ -64,7 +64,8 @@ def test_make_repro_runs_the_whole_chain_from_a_fresh_clone(tmp_path: Path) -> N
     """`make repro` as the README says it, in a fresh clone, with no venv on PATH.
 
     The clone reuses this suite's installed venv (``VENV=``) instead of installing a
-    second one; its pyproject.toml is dated back so the install stamp counts as fresh.
+    second one; its pyproject.toml and requirements.lock (the stamp's prerequisites) are
+    dated back so the install stamp counts as fresh.
     What is under test is the recipe: that `dvc repro`'s stage shells find drift-data
     and drift without an activated venv.
     """
@@ -73,7 +74,8 @@ def test_make_repro_runs_the_whole_chain_from_a_fresh_clone(tmp_path: Path) -> N
     _fresh_clone(work)
     params = yaml.safe_load((work / "params.yaml").read_text())
     (work / "params.yaml").write_text(yaml.safe_dump(_tiny(params), sort_keys=False))
-    os.utime(work / "pyproject.toml", (0, 0))
+    for name in ("pyproject.toml", "requirements.lock"):
+        os.utime(work / name, (0, 0))
     venv = Path(sys.prefix)
     assert (venv / ".installed").exists() or (venv / "bin" / "dvc").exists()
     env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
@@ -90,6 +92,8 @@ def test_make_repro_runs_the_whole_chain_from_a_fresh_clone(tmp_path: Path) -> N
     res = subprocess.run(make, cwd=work, env=env, capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
     assert "Running stage 'simulate'" in res.stdout
+    # the suite's venv was reused, not reinstalled into
+    assert "pip install" not in res.stdout, res.stdout[:2000]
 
     results = json.loads((work / "reports" / "results.json").read_text())
     text = json.dumps(results)
