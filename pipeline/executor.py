@@ -143,11 +143,22 @@ def _start(cfg: ExecutorConfig) -> bool:
         ) from None
     import logging
 
+    from pipeline import numerics
+
     if ray.is_initialized():
         return False
+    # the workers of a joined cluster were started by `ray start`, not by this process:
+    # the job's runtime_env gives them the same numeric path (pipeline/numerics.py)
+    env = numerics.worker_env()
+    runtime_env = {"env_vars": env} if env else None
     try:
         if cfg.address is not None:
-            ray.init(address=cfg.address, logging_level=logging.WARNING, log_to_driver=True)
+            ray.init(
+                address=cfg.address,
+                runtime_env=runtime_env,
+                logging_level=logging.WARNING,
+                log_to_driver=True,
+            )
             return False
         temp = Path(cfg.temp_dir).absolute()
         temp.mkdir(parents=True, exist_ok=True)
@@ -155,6 +166,7 @@ def _start(cfg: ExecutorConfig) -> bool:
             num_cpus=cfg.num_cpus or available_cpus(),
             include_dashboard=False,
             _temp_dir=str(temp),
+            runtime_env=runtime_env,
             logging_level=logging.WARNING,
             log_to_driver=True,
         )

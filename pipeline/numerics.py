@@ -16,7 +16,10 @@ it must run before numpy is first imported: ``pipeline/__init__.py`` calls it, a
 ``drift-data`` / ``drift`` import this package before numpy. Child processes (DVC's
 stage shells, DataLoader workers, and the workers of the local Ray cluster that
 ``--executor ray`` starts) inherit the variables. The workers of a cluster joined with
-``--address`` do not: start that cluster with the two variables set.
+``--address`` were started by ``ray start``, not by us: :func:`worker_env` gives the
+variables to pass them as the job's ``runtime_env`` (``pipeline.executor`` does), so they
+take the same path. Every node must then have AVX2 and FMA (x86-64 servers since 2013);
+on a node without them, OpenBLAS's Haswell kernels would fault.
 
 It leaves alone:
 
@@ -74,6 +77,18 @@ def pin() -> bool:
     os.environ.setdefault("OPENBLAS_CORETYPE", OPENBLAS_CORE)
     _PINNED = True
     return True
+
+
+def worker_env() -> dict[str, str]:
+    """The pin's variables as this process has them, for processes we did not start.
+
+    Empty when this process is not pinned (opted out, not x86-64 with AVX2, or numpy came
+    first): the workers then take their own CPU's path, as this process does.
+    """
+    if not _PINNED:
+        return {}
+    names = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
+    return {k: os.environ[k] for k in names if k in os.environ}
 
 
 def status() -> dict[str, object]:

@@ -100,3 +100,76 @@ def test_an_unknown_executor_is_a_usage_error(work: tuple[Path, dict[str, str]])
     done = _run(["register", "extract", "--executor", "dask"], root, env)
     assert done.returncode == 2
     assert "dask" in done.stderr and "local" in done.stderr and "ray" in done.stderr
+
+
+_JOINED = """
+import json, sys
+import pipeline
+from pipeline import numerics
+from pipeline.executor import ExecutorConfig, Task, run_tasks
+cfg = ExecutorConfig(backend="ray", address=sys.argv[1])
+(worker,) = run_tasks([Task("w", numerics.status)], cfg, description="status")
+print(json.dumps({"driver": numerics.status(), "sent": numerics.worker_env(), "worker": worker}))
+"""
+
+
+def test_a_joined_cluster_takes_the_drivers_numeric_path(tmp_path: Path) -> None:
+    """`--address`: the workers of a cluster that `ray start` began, without the pin's
+    variables, get them through the job's runtime_env (pipeline/numerics.py).
+
+    A worker that imports ``pipeline`` before numpy pins itself; this cluster's Python
+    processes import numpy at start-up (a ``sitecustomize`` on their PYTHONPATH), as a
+    worker that ran someone else's task first would have, so only the runtime_env
+    can reach them.
+    """
+    import json
+    import signal
+    import socket
+
+    pin_vars = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "DRIFT_NATIVE_SIMD")
+    clean = {k: v for k, v in os.environ.items() if k not in pin_vars}
+    clean.update(RAY_USAGE_STATS_ENABLED="0", DRIFT_NO_PROGRESS="1")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ray_tmp = Path(tempfile.mkdtemp(prefix="rayj", dir="/tmp"))
+    early = tmp_path / "early"
+    early.mkdir()
+    (early / "sitecustomize.py").write_text("import numpy\n")
+    cluster_env = {**clean, "PYTHONPATH": str(early)}
+    head = subprocess.Popen(
+        [str(BIN / "ray"), "start", "--head", "--block", "--num-cpus", "1",
+         "--node-ip-address", "127.0.0.1", "--port", str(port),
+         "--include-dashboard", "false", "--temp-dir", str(ray_tmp)],
+        env=cluster_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        done = None
+        for _ in range(3):  # the head takes a few seconds to listen
+            done = subprocess.run(
+                [sys.executable, "-c", _JOINED, f"127.0.0.1:{port}"],
+                env=clean, capture_output=True, text=True, timeout=120,
+            )  # fmt: skip
+            if done.returncode == 0:
+                break
+        assert done is not None and done.returncode == 0, done and done.stderr[-2000:]
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+        shutil.rmtree(ray_tmp, ignore_errors=True)
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    driver, sent, worker = got["driver"], got["sent"], got["worker"]
+    if not driver["pinned"]:
+        pytest.skip("this machine takes no pinned path (not x86-64 with AVX2 and FMA)")
+    assert sent == {
+        "NPY_DISABLE_CPU_FEATURES": driver["NPY_DISABLE_CPU_FEATURES"],
+        "OPENBLAS_CORETYPE": driver["OPENBLAS_CORETYPE"],
+    }
+    for name, value in sent.items():
+        assert worker[name] == value
+    # the worker's numpy runs the driver's loops (on an AVX-512 machine: not AVX-512)
+    assert worker["numpy_avx512"] == driver["numpy_avx512"] is False
