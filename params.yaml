@@ -269,7 +269,8 @@ eval:
   latency_runs: 20
   plot_samples: 12
   device: auto
-  threads: 1
+  threads: 2                # planning the split: both cores (the plans are the same bytes at 1)
+  latency_threads: 1        # every row's latency is timed on one thread
   spread_samples: 128       # rows re-planned with seed + 1 for plan_spread_m
   train_max_samples: 256    # the train split is scored on this many rows (memorising vs not seeing)
   visibility_radius_m: 0.5  # encoder_visibility: a line's first hit within this of a node

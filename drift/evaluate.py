@@ -65,8 +65,11 @@ class EvalConfig:
         latency_runs: timed batch-1 plans (median reported).
         plot_samples: trajectories drawn in the PNG grid.
         device: ``cpu``, ``cuda`` or ``auto``.
-        threads: torch intra-op threads on CPU (0 keeps torch's default); latency is
-            reported with this count.
+        threads: torch intra-op threads on CPU for planning the split (0 keeps torch's
+            default). The plans do not depend on it (the same per-sample bytes at 1 and 2
+            threads).
+        latency_threads: torch threads on CPU while the latency is timed (0: ``threads``),
+            so that every row's latency is measured alike whatever ``threads`` is.
         spread_samples: rows re-planned with a second seed for ``plan_spread_m`` (0: off).
         train_max_samples: on the train split, score this many rows spread evenly over it
             (train is scored to tell memorising from not seeing; None: all rows).
@@ -86,6 +89,7 @@ class EvalConfig:
     plot_samples: int = 12
     device: str = "auto"
     threads: int = 1
+    latency_threads: int = 1
     spread_samples: int = 128
     train_max_samples: int | None = 512
     visibility_radius_m: float = 0.5
@@ -406,9 +410,16 @@ def evaluate(
     if cfg.refine:
         summary["refinement"] = dataclasses.asdict(cfg.refinement)
     first, _ = collate_with_ids([full[0]])
-    lat = measure_latency(
-        planner, batch_to(first, device), cfg.sampler, cfg.steps, cfg.latency_runs, cfg.seed
-    )
+    planning_threads = torch.get_num_threads()
+    if cfg.latency_threads > 0 and device.type == "cpu":
+        torch.set_num_threads(cfg.latency_threads)
+    try:
+        latency_threads = torch.get_num_threads()
+        lat = measure_latency(
+            planner, batch_to(first, device), cfg.sampler, cfg.steps, cfg.latency_runs, cfg.seed
+        )
+    finally:
+        torch.set_num_threads(planning_threads)
     diffusion = getattr(planner, "diffusion", None)
     # other planners plan in one forward pass: deterministic (BC, S2TNet: "none") or
     # from one sampled latent (CVAE: "latent")
@@ -425,7 +436,8 @@ def evaluate(
         "latency_device": str(device)
         if device.type == "cpu"
         else torch.cuda.get_device_name(device),
-        "latency_threads": torch.get_num_threads(),
+        "latency_threads": latency_threads,
+        "threads": planning_threads,
         "sampler": sampler,
         "steps": steps,
         "seed": cfg.seed,

@@ -139,3 +139,28 @@ def test_eval_writes_diagnostics_and_the_shuffled_variant(
     assert js["test"]["drift_scene_shuffled"]["variant"] == "scene_shuffled"
     assert js["train"]["drift"]["n"] == 10
     json.dumps(js)  # serializable
+
+
+def test_planning_threads_change_no_plan_and_latency_keeps_its_own(
+    tmp_path: Path, tiny_dataset: Path
+) -> None:
+    """`eval.threads` plans the split on more cores; the per-sample results are the same
+    bytes, and the latency is timed on `eval.latency_threads` whatever `threads` is."""
+    import torch
+
+    run = _trained(tmp_path, tiny_dataset)
+    mcfg = MetricsConfig()
+    before = torch.get_num_threads()
+    got = {}
+    for threads in (1, 2):
+        cfg = EvalConfig(
+            latency_runs=1, plot_samples=0, spread_samples=4, device="cpu",
+            threads=threads, latency_threads=1,
+        )  # fmt: skip
+        out = tmp_path / f"eval_{threads}" / "metrics.json"
+        m = evaluate(run, tiny_dataset, "test", out, cfg, mcfg)
+        assert m["threads"] == threads and m["latency_threads"] == 1
+        assert torch.get_num_threads() == threads  # restored after the timing
+        got[threads] = (out.parent / "per_sample.parquet").read_bytes()
+    torch.set_num_threads(before)
+    assert got[1] == got[2]
