@@ -178,117 +178,160 @@ stages:
         - runs/${key}/dvclive/plots/metrics:
             cache: false
 
+  # test and its challenge subset from one set of plans (the challenge samples are test
+  # samples: `drift eval --challenge-out`); the train split on its own
   eval:
-    matrix:
-      run: [drift, bc, cvae, s2tnet, dtg, drift_no_gnn, drift_no_gtgru, drift_no_attention]
-      split: [test, challenge, train]
+    foreach: [drift, bc, cvae, s2tnet, dtg, drift_no_gnn, drift_no_gtgru, drift_no_attention]
+    do:
+      cmd: >-
+        drift eval runs/${item} dataset --split test
+        --out runs/${item}/eval_test/metrics.json
+        --challenge-out runs/${item}/eval_challenge/metrics.json --params params.yaml
+      deps:
+        - runs/${item}/model.pt
+        - runs/${item}/config.json
+        - runs/${item}/stats.json
+        - dataset/test
+        - dataset/challenge
+        - drift/evaluate.py
+        - drift/metrics.py
+      params:
+        - eval
+        - metrics
+      outs:
+        - runs/${item}/eval_test/per_sample.parquet
+        - runs/${item}/eval_test/trajectories.png
+        - runs/${item}/eval_test/metrics.json:
+            cache: false
+        - runs/${item}/eval_challenge/per_sample.parquet
+        - runs/${item}/eval_challenge/trajectories.png
+        - runs/${item}/eval_challenge/metrics.json:
+            cache: false
+  eval-train:
+    foreach: [drift, bc, cvae, s2tnet, dtg, drift_no_gnn, drift_no_gtgru, drift_no_attention]
+    do:
+      cmd: >-
+        drift eval runs/${item} dataset --split train
+        --out runs/${item}/eval_train/metrics.json --params params.yaml
+      deps:
+        - runs/${item}/model.pt
+        - runs/${item}/config.json
+        - runs/${item}/stats.json
+        - dataset/train
+        - drift/evaluate.py
+        - drift/metrics.py
+      params:
+        - eval
+        - metrics
+      outs:
+        - runs/${item}/eval_train/per_sample.parquet
+        - runs/${item}/eval_train/trajectories.png
+        - runs/${item}/eval_train/metrics.json:
+            cache: false
+  # the DRIFT checkpoint planned with every sample's cloud swapped for another anchor's
+  eval-scene-shuffled:
     cmd: >-
-      drift eval runs/${item.run} dataset --split ${item.split}
-      --out runs/${item.run}/eval_${item.split}/metrics.json --params params.yaml
+      drift eval runs/drift dataset --split test --shuffle-scenes
+      --out runs/drift_scene_shuffled/eval_test/metrics.json
+      --challenge-out runs/drift_scene_shuffled/eval_challenge/metrics.json --params params.yaml
     deps:
-      - runs/${item.run}/model.pt
-      - runs/${item.run}/config.json
-      - runs/${item.run}/stats.json
-      - dataset/${item.split}
+      - runs/drift/model.pt
+      - runs/drift/config.json
+      - runs/drift/stats.json
+      - dataset/test
+      - dataset/challenge
       - drift/evaluate.py
       - drift/metrics.py
     params:
       - eval
       - metrics
     outs:
-      - runs/${item.run}/eval_${item.split}/per_sample.parquet
-      - runs/${item.run}/eval_${item.split}/trajectories.png
-      - runs/${item.run}/eval_${item.split}/metrics.json:
+      - runs/drift_scene_shuffled/eval_test/per_sample.parquet
+      - runs/drift_scene_shuffled/eval_test/trajectories.png
+      - runs/drift_scene_shuffled/eval_test/metrics.json:
           cache: false
-
-  # the DRIFT checkpoint planned with every sample's cloud swapped for another anchor's
-  eval-scene-shuffled:
-    foreach: [test, challenge]
-    do:
-      cmd: >-
-        drift eval runs/drift dataset --split ${item} --shuffle-scenes
-        --out runs/drift_scene_shuffled/eval_${item}/metrics.json --params params.yaml
-      deps:
-        - runs/drift/model.pt
-        - runs/drift/config.json
-        - runs/drift/stats.json
-        - dataset/${item}
-        - drift/evaluate.py
-        - drift/metrics.py
-      params:
-        - eval
-        - metrics
-      outs:
-        - runs/drift_scene_shuffled/eval_${item}/per_sample.parquet
-        - runs/drift_scene_shuffled/eval_${item}/trajectories.png
-        - runs/drift_scene_shuffled/eval_${item}/metrics.json:
-            cache: false
+      - runs/drift_scene_shuffled/eval_challenge/per_sample.parquet
+      - runs/drift_scene_shuffled/eval_challenge/trajectories.png
+      - runs/drift_scene_shuffled/eval_challenge/metrics.json:
+          cache: false
   # not in the paper: DRIFT's plans and the straight line to the goal, each bent away
   # from the planner's own obstacle points (`drift eval --refine`, drift/refine.py)
   eval-refined:
-    foreach: [test, challenge]
-    do:
-      cmd: >-
-        drift eval runs/drift dataset --split ${item} --refine
-        --out runs/drift_refined/eval_${item}/metrics.json --params params.yaml
-      deps:
-        - runs/drift/model.pt
-        - runs/drift/config.json
-        - runs/drift/stats.json
-        - dataset/${item}
-        - drift/evaluate.py
-        - drift/metrics.py
-        - drift/refine.py
-      params:
-        - eval
-        - metrics
-      outs:
-        - runs/drift_refined/eval_${item}/per_sample.parquet
-        - runs/drift_refined/eval_${item}/trajectories.png
-        - runs/drift_refined/eval_${item}/metrics.json:
-            cache: false
+    cmd: >-
+      drift eval runs/drift dataset --split test --refine
+      --out runs/drift_refined/eval_test/metrics.json
+      --challenge-out runs/drift_refined/eval_challenge/metrics.json --params params.yaml
+    deps:
+      - runs/drift/model.pt
+      - runs/drift/config.json
+      - runs/drift/stats.json
+      - dataset/test
+      - dataset/challenge
+      - drift/evaluate.py
+      - drift/metrics.py
+      - drift/refine.py
+    params:
+      - eval
+      - metrics
+    outs:
+      - runs/drift_refined/eval_test/per_sample.parquet
+      - runs/drift_refined/eval_test/trajectories.png
+      - runs/drift_refined/eval_test/metrics.json:
+          cache: false
+      - runs/drift_refined/eval_challenge/per_sample.parquet
+      - runs/drift_refined/eval_challenge/trajectories.png
+      - runs/drift_refined/eval_challenge/metrics.json:
+          cache: false
   eval-refined-shuffled:
-    foreach: [test, challenge]
-    do:
-      cmd: >-
-        drift eval runs/drift dataset --split ${item} --refine --shuffle-scenes
-        --out runs/drift_refined_scene_shuffled/eval_${item}/metrics.json --params params.yaml
-      deps:
-        - runs/drift/model.pt
-        - runs/drift/config.json
-        - runs/drift/stats.json
-        - dataset/${item}
-        - drift/evaluate.py
-        - drift/metrics.py
-        - drift/refine.py
-      params:
-        - eval
-        - metrics
-      outs:
-        - runs/drift_refined_scene_shuffled/eval_${item}/per_sample.parquet
-        - runs/drift_refined_scene_shuffled/eval_${item}/trajectories.png
-        - runs/drift_refined_scene_shuffled/eval_${item}/metrics.json:
-            cache: false
+    cmd: >-
+      drift eval runs/drift dataset --split test --refine --shuffle-scenes
+      --out runs/drift_refined_scene_shuffled/eval_test/metrics.json
+      --challenge-out runs/drift_refined_scene_shuffled/eval_challenge/metrics.json --params params.yaml
+    deps:
+      - runs/drift/model.pt
+      - runs/drift/config.json
+      - runs/drift/stats.json
+      - dataset/test
+      - dataset/challenge
+      - drift/evaluate.py
+      - drift/metrics.py
+      - drift/refine.py
+    params:
+      - eval
+      - metrics
+    outs:
+      - runs/drift_refined_scene_shuffled/eval_test/per_sample.parquet
+      - runs/drift_refined_scene_shuffled/eval_test/trajectories.png
+      - runs/drift_refined_scene_shuffled/eval_test/metrics.json:
+          cache: false
+      - runs/drift_refined_scene_shuffled/eval_challenge/per_sample.parquet
+      - runs/drift_refined_scene_shuffled/eval_challenge/trajectories.png
+      - runs/drift_refined_scene_shuffled/eval_challenge/metrics.json:
+          cache: false
   eval-line-refined:
-    foreach: [test, challenge]
-    do:
-      cmd: >-
-        drift eval line dataset --split ${item} --refine
-        --out runs/line_refined/eval_${item}/metrics.json --params params.yaml
-      deps:
-        - dataset/${item}
-        - drift/evaluate.py
-        - drift/metrics.py
-        - drift/refine.py
-        - drift/models/reference.py
-      params:
-        - eval
-        - metrics
-      outs:
-        - runs/line_refined/eval_${item}/per_sample.parquet
-        - runs/line_refined/eval_${item}/trajectories.png
-        - runs/line_refined/eval_${item}/metrics.json:
-            cache: false
+    cmd: >-
+      drift eval line dataset --split test --refine
+      --out runs/line_refined/eval_test/metrics.json
+      --challenge-out runs/line_refined/eval_challenge/metrics.json --params params.yaml
+    deps:
+      - dataset/test
+      - dataset/challenge
+      - drift/evaluate.py
+      - drift/metrics.py
+      - drift/refine.py
+      - drift/models/reference.py
+    params:
+      - eval
+      - metrics
+    outs:
+      - runs/line_refined/eval_test/per_sample.parquet
+      - runs/line_refined/eval_test/trajectories.png
+      - runs/line_refined/eval_test/metrics.json:
+          cache: false
+      - runs/line_refined/eval_challenge/per_sample.parquet
+      - runs/line_refined/eval_challenge/trajectories.png
+      - runs/line_refined/eval_challenge/metrics.json:
+          cache: false
   report:
     cmd: drift report runs --out ${report.out} --dataset dataset --params params.yaml
     deps:

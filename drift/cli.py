@@ -269,11 +269,18 @@ def eval_cmd(
         help="Bend every plan away from the planner's own obstacle points "
         "(eval.refinement; not in the paper, scored as its own row).",
     ),
+    challenge_out: Path | None = typer.Option(
+        None,
+        "--challenge-out",
+        help="With --split test: also score the challenge subset (SHARDS/challenge, whose "
+        "samples are test samples) from the same plans, into this metrics.json.",
+    ),
     params: Path = PARAMS_OPT,
 ) -> None:
     """Score a checkpoint on a split; prints the metrics as JSON on stdout."""
     from drift.evaluate import evaluate
     from drift.params import check_out_file, check_split_has_rows
+    from pipeline.errors import UsageError
 
     if out is None:  # next to its input: the run folder, not the current one
         folder = f"eval_{split.value}" + ("_refined" if refine else "")
@@ -286,7 +293,22 @@ def eval_cmd(
         cfg.shuffle_scenes = True
     if refine:
         cfg.refine = True
-    result = evaluate(ckpt, shards, split.value, out, cfg, _metrics_cfg(params))
+    subsets: list[tuple[str, Path]] = []
+    if challenge_out is not None:
+        if split is not Split.test:
+            raise UsageError(
+                f"--challenge-out: the challenge subset is scored from test's plans, not "
+                f"{split.value}'s; add --split test"
+            )
+        check_out_file(challenge_out, "metrics.json")
+        if challenge_out.resolve().parent == Path(out).resolve().parent:
+            raise UsageError(
+                f"--challenge-out {challenge_out}: the same folder as --out; each split needs "
+                "its own (per_sample.parquet and trajectories.png go beside metrics.json)"
+            )
+        check_split_has_rows(shards, "challenge")
+        subsets.append(("challenge", challenge_out))
+    result = evaluate(ckpt, shards, split.value, out, cfg, _metrics_cfg(params), subsets)
     typer.echo(json.dumps(result, sort_keys=True))
 
 

@@ -45,7 +45,7 @@ from drift.train import resolve_device
 from pipeline.cliutil import progress
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator
+    from collections.abc import Iterator, Sequence
 
     from drift.models.base import Batch
 
@@ -363,12 +363,60 @@ def plot_grid(res: dict[str, Any], path: Path, n: int, title: str) -> None:
     plt.close(fig)
 
 
-def evaluate(
-    ckpt: Path, shards: Path, split: str, out: Path, cfg: EvalConfig, mcfg: M.MetricsConfig
-) -> dict[str, Any]:
-    """Score checkpoint ``ckpt`` on ``split``; write metrics.json, per-sample Parquet, PNG."""
-    from pipeline.atomic import write_json, write_table
+def subset_rows(shards: Path, name: str, ids: list[str]) -> np.ndarray:
+    """Indices into ``ids`` (a split's rows, in order) of the samples that split ``name``
+    holds (``shards/name``'s sample ids), e.g. the challenge subset of test."""
+    import pyarrow.parquet as pq
 
+    from drift.errors import DataError
+
+    files = sorted((Path(shards) / name).glob("part-*.parquet"))
+    if not files:
+        raise DataError(
+            f"{Path(shards) / name}: no part-*.parquet shards; run the stage that "
+            f"writes the {name} split (drift-data filter-challenge for challenge)"
+        )
+    wanted: set[str] = set()
+    for f in files:
+        wanted.update(pq.read_table(f, columns=["sample_id"]).column(0).to_pylist())
+    rows = np.array([i for i, sid in enumerate(ids) if sid in wanted], dtype=np.int64)
+    if len(rows) != len(wanted):
+        raise DataError(
+            f"{Path(shards) / name}: {len(wanted) - len(rows)} of its {len(wanted)} samples are "
+            f"not in the split it is scored from; rebuild it (drift-data filter-challenge)"
+        )
+    return rows
+
+
+def _take(res: dict[str, Any], rows: np.ndarray) -> dict[str, Any]:
+    """The rows ``rows`` of :func:`predict`'s output."""
+    out: dict[str, Any] = {}
+    for k, v in res.items():
+        if v is None:
+            out[k] = None
+        elif isinstance(v, np.ndarray):
+            out[k] = v[rows]
+        else:
+            out[k] = [v[int(i)] for i in rows]
+    return out
+
+
+def evaluate(
+    ckpt: Path,
+    shards: Path,
+    split: str,
+    out: Path,
+    cfg: EvalConfig,
+    mcfg: M.MetricsConfig,
+    subsets: Sequence[tuple[str, Path]] = (),
+) -> dict[str, Any]:
+    """Score checkpoint ``ckpt`` on ``split``; write metrics.json, per-sample Parquet, PNG.
+
+    Each ``(name, out)`` of ``subsets`` is a split whose samples all lie in ``split``
+    (the challenge subset of test): it is scored from the same plans, into its own
+    metrics.json, per-sample Parquet and PNG, instead of being planned again. Its
+    ``plan_spread_m`` is None (``spread_samples`` 0): the spread is measured on ``split``.
+    """
     device = resolve_device(cfg.device)
     if cfg.threads > 0 and device.type == "cpu":
         torch.set_num_threads(cfg.threads)
@@ -387,28 +435,15 @@ def evaluate(
         ds = Subset(ds, keep)
     what = f"eval {meta.get('model')}{'-' + str(meta['ablate']) if meta.get('ablate') else ''}"
     res = predict(planner, ds, cfg, device, nodes=True, label=f"{what} {split}")
+    subset_idx = [
+        (name, sub_out, subset_rows(shards, name, res["ids"])) for name, sub_out in subsets
+    ]
     values = M.per_sample(res["pred"], res["gt"], res["goal"], res["obst"], mcfg)
-    summary = M.summarize(values, mcfg)
     horizon = res["gt"].shape[1]
     # the straight line's first hits give its collision flags too (one pass, not two)
     hits = first_line_hits(res["goal"], res["obst"], mcfg, horizon)
-    line = np.array([h is not None for h in hits], dtype=bool)
-    summary.update(
-        M.against_straight_line(
-            values["collided"], res["goal"], res["obst"], mcfg, horizon, line=line
-        )
-    )
-    summary["encoder_visibility"] = encoder_visibility(hits, res["nodes"], cfg.visibility_radius_m)
-    summary["line_hit_samples"] = int(sum(h is not None for h in hits))
-    summary["plan_spread_m"] = plan_spread(planner, ds, res["pred"], cfg, device)
-    summary["spread_samples"] = min(cfg.spread_samples, len(res["pred"]))
-    summary["scene_shuffled"] = bool(cfg.shuffle_scenes)
-    summary["refined"] = bool(cfg.refine)
-    parts = [v for v, on in (("refined", cfg.refine), ("scene_shuffled", cfg.shuffle_scenes)) if on]
-    if parts:
-        summary["variant"] = "_".join(parts)
-    if cfg.refine:
-        summary["refinement"] = dataclasses.asdict(cfg.refinement)
+    spread = plan_spread(planner, ds, res["pred"], cfg, device)
+    spread_n = min(cfg.spread_samples, len(res["pred"]))
     first, _ = collate_with_ids([full[0]])
     planning_threads = torch.get_num_threads()
     if cfg.latency_threads > 0 and device.type == "cpu":
@@ -427,11 +462,9 @@ def evaluate(
     steps = (
         len(diffusion.timesteps(cfg.sampler, cfg.steps)) if isinstance(diffusion, Diffusion) else 1
     )
-    result = {
+    common = {
         "model": meta.get("model"),
         "ablate": meta.get("ablate"),
-        "split": split,
-        **summary,
         "latency_s": lat,
         "latency_device": str(device)
         if device.type == "cpu"
@@ -442,7 +475,59 @@ def evaluate(
         "steps": steps,
         "seed": cfg.seed,
     }
-    out = Path(out)
+    result = _write_scores(split, Path(out), res, values, hits, spread, spread_n, common, meta,
+                           cfg, mcfg)  # fmt: skip
+    for name, sub_out, rows in subset_idx:
+        if len(rows) == 0:
+            continue
+        sub_values = {k: v[rows] for k, v in values.items()}
+        _write_scores(name, Path(sub_out), _take(res, rows), sub_values,
+                      [hits[int(i)] for i in rows], None, 0, common, meta, cfg, mcfg)  # fmt: skip
+    return result
+
+
+def _write_scores(
+    split: str,
+    out: Path,
+    res: dict[str, Any],
+    values: dict[str, np.ndarray],
+    hits: list[np.ndarray | None],
+    spread: float | None,
+    spread_n: int,
+    common: dict[str, Any],
+    meta: dict[str, Any],
+    cfg: EvalConfig,
+    mcfg: M.MetricsConfig,
+) -> dict[str, Any]:
+    """One split's metrics.json, per-sample Parquet and trajectory PNG from its plans."""
+    from pipeline.atomic import write_json, write_table
+
+    summary = M.summarize(values, mcfg)
+    horizon = res["gt"].shape[1]
+    line = np.array([h is not None for h in hits], dtype=bool)
+    summary.update(
+        M.against_straight_line(
+            values["collided"], res["goal"], res["obst"], mcfg, horizon, line=line
+        )
+    )
+    summary["encoder_visibility"] = encoder_visibility(hits, res["nodes"], cfg.visibility_radius_m)
+    summary["line_hit_samples"] = int(sum(h is not None for h in hits))
+    summary["plan_spread_m"] = spread
+    summary["spread_samples"] = spread_n
+    summary["scene_shuffled"] = bool(cfg.shuffle_scenes)
+    summary["refined"] = bool(cfg.refine)
+    parts = [v for v, on in (("refined", cfg.refine), ("scene_shuffled", cfg.shuffle_scenes)) if on]
+    if parts:
+        summary["variant"] = "_".join(parts)
+    if cfg.refine:
+        summary["refinement"] = dataclasses.asdict(cfg.refinement)
+    result = {
+        "model": common["model"],
+        "ablate": common["ablate"],
+        "split": split,
+        **summary,
+        **{k: v for k, v in common.items() if k not in ("model", "ablate")},
+    }
     write_json(out, result)
     table = pa.table(
         {

@@ -88,8 +88,10 @@ def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def _table(rows: list[dict[str, Any]], split: str) -> pa.Table:
     n = len(rows)
     lidar = [r["xyz"].reshape(-1) for r in rows]
+    # the challenge subset is mined from test (drift-data filter-challenge): test's ids
+    id_split = "test" if split == "challenge" else split
     cols: dict[str, Any] = {
-        "sample_id": [f"{split}-{i:05d}" for i in range(n)],
+        "sample_id": [f"{id_split}-{i:05d}" for i in range(n)],
         "bag_id": ["fab0000-sim"] * n,
         "stamp_ns": [1_000_000_000 + i * 333_333_333 for i in range(n)],
         "split": [split] * n,
@@ -125,6 +127,8 @@ def write_dataset(
     rng = np.random.default_rng(seed)
     counts = {"train": n_train, "test": n_test, "challenge": n_challenge}
     all_rows = {s: [_scene(rng, n_ground) for _ in range(n)] for s, n in counts.items()}
+    # the challenge subset holds test samples, as the one filter-challenge mines
+    all_rows["challenge"] = all_rows["test"][: min(n_challenge, n_test)]
     for split, rows in all_rows.items():
         table = _table(rows, split)
         (root / split).mkdir(parents=True, exist_ok=True)

@@ -164,3 +164,39 @@ def test_planning_threads_change_no_plan_and_latency_keeps_its_own(
         got[threads] = (out.parent / "per_sample.parquet").read_bytes()
     torch.set_num_threads(before)
     assert got[1] == got[2]
+
+
+def test_the_challenge_subset_is_scored_from_the_test_plans(
+    tmp_path: Path, tiny_dataset: Path
+) -> None:
+    """`drift eval --split test --challenge-out`: the challenge rows' scores are those of
+    the same samples in test's per-sample results, and a deterministic planner (BC)
+    scores the same as when the subset is planned on its own."""
+    import polars as pl
+    import pyarrow.parquet as pq
+
+    from drift.train import TrainConfig, train
+
+    mcfg = MetricsConfig()
+    cfg = EvalConfig(latency_runs=1, plot_samples=2, spread_samples=4, device="cpu")
+    for model in ("drift", "bc"):
+        run = tmp_path / "runs" / model
+        tcfg = TrainConfig(max_steps=2, epochs=1, batch_size=8, val_every=2, val_samples=8)
+        train(tiny_dataset, run, model, None, tcfg)
+        t = evaluate(run, tiny_dataset, "test", run / "eval_test" / "metrics.json", cfg, mcfg,
+                     [("challenge", run / "eval_challenge" / "metrics.json")])  # fmt: skip
+        c = json.loads((run / "eval_challenge" / "metrics.json").read_text())
+        per_t = pl.read_parquet(run / "eval_test" / "per_sample.parquet")
+        per_c = pl.read_parquet(run / "eval_challenge" / "per_sample.parquet")
+        ids = pq.read_table(tiny_dataset / "challenge").column("sample_id").to_pylist()
+        assert sorted(per_c["sample_id"]) == sorted(ids) and c["n"] == len(ids) < t["n"]
+        same = per_c.select("sample_id").join(per_t, on="sample_id", how="left")
+        assert same.equals(per_c)
+        assert c["split"] == "challenge" and c["plan_spread_m"] is None
+        assert c["ISR"] == 100.0 * per_c["success"].mean()
+        assert c["latency_s"] == t["latency_s"]
+        if model == "bc":
+            alone = evaluate(run, tiny_dataset, "challenge", tmp_path / "alone" / "metrics.json",
+                             cfg, mcfg)  # fmt: skip
+            for k in ("ISR", "PCR", "FDE", "Jerk", "LF", "PCR_line_hits", "encoder_visibility"):
+                assert c[k] == alone[k], k
