@@ -379,6 +379,11 @@ def subset_rows(shards: Path, name: str, ids: list[str]) -> np.ndarray:
     wanted: set[str] = set()
     for f in files:
         wanted.update(pq.read_table(f, columns=["sample_id"]).column(0).to_pylist())
+    if not wanted:
+        raise DataError(
+            f"{Path(shards) / name}: no samples to score; loosen the criteria of "
+            "'drift-data filter-challenge' (see its report)"
+        )
     rows = np.array([i for i, sid in enumerate(ids) if sid in wanted], dtype=np.int64)
     if len(rows) != len(wanted):
         raise DataError(
@@ -478,8 +483,6 @@ def evaluate(
     result = _write_scores(split, Path(out), res, values, hits, spread, spread_n, common, meta,
                            cfg, mcfg)  # fmt: skip
     for name, sub_out, rows in subset_idx:
-        if len(rows) == 0:
-            continue
         sub_values = {k: v[rows] for k, v in values.items()}
         _write_scores(name, Path(sub_out), _take(res, rows), sub_values,
                       [hits[int(i)] for i in rows], None, 0, common, meta, cfg, mcfg)  # fmt: skip

@@ -200,3 +200,16 @@ def test_the_challenge_subset_is_scored_from_the_test_plans(
                              cfg, mcfg)  # fmt: skip
             for k in ("ISR", "PCR", "FDE", "Jerk", "LF", "PCR_line_hits", "encoder_visibility"):
                 assert c[k] == alone[k], k
+
+
+def test_a_subset_with_samples_outside_the_split_is_refused(tiny_dataset: Path) -> None:
+    from drift.errors import DataError
+    from drift.evaluate import subset_rows
+
+    test_ids = ShardDataset(tiny_dataset, "test").sample_ids()
+    rows = subset_rows(tiny_dataset, "challenge", test_ids)
+    assert [test_ids[i] for i in rows] == test_ids[: len(rows)] and len(rows) == 8
+    with pytest.raises(DataError, match="not in the split it is scored from"):
+        subset_rows(tiny_dataset, "challenge", test_ids[4:])
+    with pytest.raises(DataError, match="no part-"):
+        subset_rows(tiny_dataset, "nowhere", test_ids)
