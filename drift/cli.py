@@ -306,7 +306,6 @@ def eval_cmd(
                 f"--challenge-out {challenge_out}: the same folder as --out; each split needs "
                 "its own (per_sample.parquet and trajectories.png go beside metrics.json)"
             )
-        check_split_has_rows(shards, "challenge")
         subsets.append(("challenge", challenge_out))
     result = evaluate(ckpt, shards, split.value, out, cfg, _metrics_cfg(params), subsets)
     typer.echo(json.dumps(result, sort_keys=True))

@@ -368,22 +368,14 @@ def subset_rows(shards: Path, name: str, ids: list[str]) -> np.ndarray:
     holds (``shards/name``'s sample ids), e.g. the challenge subset of test."""
     import pyarrow.parquet as pq
 
+    from drift.data import split_files
     from drift.errors import DataError
+    from drift.params import check_split_has_rows
 
-    files = sorted((Path(shards) / name).glob("part-*.parquet"))
-    if not files:
-        raise DataError(
-            f"{Path(shards) / name}: no part-*.parquet shards; run the stage that "
-            f"writes the {name} split (drift-data filter-challenge for challenge)"
-        )
+    check_split_has_rows(shards, name)
     wanted: set[str] = set()
-    for f in files:
+    for f in split_files(shards, name):
         wanted.update(pq.read_table(f, columns=["sample_id"]).column(0).to_pylist())
-    if not wanted:
-        raise DataError(
-            f"{Path(shards) / name}: no samples to score; loosen the criteria of "
-            "'drift-data filter-challenge' (see its report)"
-        )
     rows = np.array([i for i, sid in enumerate(ids) if sid in wanted], dtype=np.int64)
     if len(rows) != len(wanted):
         raise DataError(
@@ -434,15 +426,16 @@ def evaluate(
         planner = Refined(planner, cfg.refinement)
     full = ShardDataset(shards, split, data_config_for(meta, mcfg))
     ds: Dataset[dict[str, Any]] = SceneShuffled(full, cfg.seed) if cfg.shuffle_scenes else full
+    ids = full.sample_ids()
     cap = cfg.train_max_samples if split == "train" else None
     if cap is not None and len(full) > cap:
         keep = sorted({int(i) for i in np.linspace(0, len(full) - 1, cap).round()})
         ds = Subset(ds, keep)
+        ids = [ids[i] for i in keep]
+    # checked before planning: a subset that is not part of this split fails at once
+    subset_idx = [(name, sub_out, subset_rows(shards, name, ids)) for name, sub_out in subsets]
     what = f"eval {meta.get('model')}{'-' + str(meta['ablate']) if meta.get('ablate') else ''}"
     res = predict(planner, ds, cfg, device, nodes=True, label=f"{what} {split}")
-    subset_idx = [
-        (name, sub_out, subset_rows(shards, name, res["ids"])) for name, sub_out in subsets
-    ]
     values = M.per_sample(res["pred"], res["gt"], res["goal"], res["obst"], mcfg)
     horizon = res["gt"].shape[1]
     # the straight line's first hits give its collision flags too (one pass, not two)
@@ -480,12 +473,12 @@ def evaluate(
         "steps": steps,
         "seed": cfg.seed,
     }
-    result = _write_scores(split, Path(out), res, values, hits, spread, spread_n, common, meta,
+    result = _write_scores(split, Path(out), res, values, hits, spread, spread_n, common,
                            cfg, mcfg)  # fmt: skip
     for name, sub_out, rows in subset_idx:
         sub_values = {k: v[rows] for k, v in values.items()}
         _write_scores(name, Path(sub_out), _take(res, rows), sub_values,
-                      [hits[int(i)] for i in rows], None, 0, common, meta, cfg, mcfg)  # fmt: skip
+                      [hits[int(i)] for i in rows], None, 0, common, cfg, mcfg)  # fmt: skip
     return result
 
 
@@ -498,7 +491,6 @@ def _write_scores(
     spread: float | None,
     spread_n: int,
     common: dict[str, Any],
-    meta: dict[str, Any],
     cfg: EvalConfig,
     mcfg: M.MetricsConfig,
 ) -> dict[str, Any]:
@@ -524,13 +516,7 @@ def _write_scores(
         summary["variant"] = "_".join(parts)
     if cfg.refine:
         summary["refinement"] = dataclasses.asdict(cfg.refinement)
-    result = {
-        "model": common["model"],
-        "ablate": common["ablate"],
-        "split": split,
-        **summary,
-        **{k: v for k, v in common.items() if k not in ("model", "ablate")},
-    }
+    result = {"split": split, **summary, **common}  # written with sorted keys
     write_json(out, result)
     table = pa.table(
         {
@@ -550,7 +536,7 @@ def _write_scores(
         if on
     )
     title = (
-        f"{meta.get('model')}{'-' + str(meta['ablate']) if meta.get('ablate') else ''}{variant}"
+        f"{common['model']}{'-' + str(common['ablate']) if common['ablate'] else ''}{variant}"
         f" on {split}: "
         f"FDE {summary['FDE']:.3f} m, ISR {summary['ISR']:.1f} %, PCR {summary['PCR']:.1f} %"
     )

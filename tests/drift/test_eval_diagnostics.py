@@ -202,7 +202,9 @@ def test_the_challenge_subset_is_scored_from_the_test_plans(
                 assert c[k] == alone[k], k
 
 
-def test_a_subset_with_samples_outside_the_split_is_refused(tiny_dataset: Path) -> None:
+def test_a_subset_with_samples_outside_the_split_is_refused(
+    tmp_path: Path, tiny_dataset: Path
+) -> None:
     from drift.errors import DataError
     from drift.evaluate import subset_rows
 
@@ -211,5 +213,11 @@ def test_a_subset_with_samples_outside_the_split_is_refused(tiny_dataset: Path) 
     assert [test_ids[i] for i in rows] == test_ids[: len(rows)] and len(rows) == 8
     with pytest.raises(DataError, match="not in the split it is scored from"):
         subset_rows(tiny_dataset, "challenge", test_ids[4:])
-    with pytest.raises(DataError, match="no part-"):
-        subset_rows(tiny_dataset, "nowhere", test_ids)
+    import shutil
+
+    from drift.errors import DataNotFoundError
+
+    bare = tmp_path / "dataset"
+    shutil.copytree(tiny_dataset, bare, ignore=shutil.ignore_patterns("challenge"))
+    with pytest.raises(DataNotFoundError, match=r"no \*\.parquet shards"):
+        subset_rows(bare, "challenge", test_ids)
