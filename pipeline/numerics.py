@@ -46,6 +46,8 @@ OPT_OUT_ENV = "DRIFT_NATIVE_SIMD"
 # names a CPU does not have are ignored by numpy
 NUMPY_DISABLED = "X86_V4 AVX512_ICL AVX512_SPR"
 OPENBLAS_CORE = "Haswell"
+# the variables the pin sets, and their values
+PIN_ENV = {"NPY_DISABLE_CPU_FEATURES": NUMPY_DISABLED, "OPENBLAS_CORETYPE": OPENBLAS_CORE}
 
 _PINNED = False
 
@@ -73,8 +75,8 @@ def pin() -> bool:
     # Haswell's kernels need AVX2 and FMA: on an older CPU OpenBLAS would fault
     if not {"avx2", "fma"} <= _cpu_flags():
         return False
-    os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", NUMPY_DISABLED)
-    os.environ.setdefault("OPENBLAS_CORETYPE", OPENBLAS_CORE)
+    for name, value in PIN_ENV.items():
+        os.environ.setdefault(name, value)
     _PINNED = True
     return True
 
@@ -87,8 +89,7 @@ def worker_env() -> dict[str, str]:
     """
     if not _PINNED:
         return {}
-    names = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
-    return {k: os.environ[k] for k in names if k in os.environ}
+    return {k: os.environ[k] for k in PIN_ENV if k in os.environ}
 
 
 def status() -> dict[str, object]:
