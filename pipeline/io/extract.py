@@ -359,7 +359,9 @@ def extract_bag(
             manifest.update(
                 {
                     "bag_id": bag_id,
-                    "source": str(bag.resolve()),
+                    # the path as given (data/sim/x.mcap in the DAG), not resolved: an
+                    # absolute path made the same bag's manifest differ between clones
+                    "source": str(bag),
                     "format": reader.format.value,
                     "profile": getattr(reader, "profile", None) or None,
                     "sha256": sha,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from typing import TYPE_CHECKING
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -18,9 +18,6 @@ from pipeline.io.extract import ExtractConfig, extract_bag
 from pipeline.io.extracted import ExtractFolder, list_column
 from pipeline.io.readers import open_bag
 from schemas import check_version
-
-if TYPE_CHECKING:
-    from pathlib import Path
 
 TABLE_FORMATS = ("ros1", "ros1-lz4", "ros2-sqlite3", "ros2-mcap", "mcap-ros2", "mcap-ros1")
 
@@ -81,6 +78,23 @@ def test_rerun_skips_and_force_redoes(tiny_bags: dict[str, Path], tmp_path: Path
     forced = extract_bag(bag, tmp_path, ExtractConfig(row_group_scans=2), force=True)
     assert not forced.skipped
     assert sorted(p.name for p in tmp_path.iterdir()) == [first.out_dir.name]
+
+
+def test_the_same_bag_gives_the_same_bytes_in_another_checkout(
+    tiny_bags: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two clones at different paths extract `data/x.mcap` to byte-identical folders (the
+    manifest once held the bag's absolute path)."""
+    files = {}
+    for clone in ("a", "b-elsewhere"):
+        root = tmp_path / clone
+        (root / "data").mkdir(parents=True)
+        shutil.copy2(tiny_bags["mcap-ros2"], root / "data" / "x.mcap")
+        monkeypatch.chdir(root)
+        out = extract_bag(Path("data") / "x.mcap", Path("extract"), ExtractConfig()).out_dir
+        files[clone] = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*"))}
+    assert files["a"] == files["b-elsewhere"]
+    assert json.loads(files["a"][Path("manifest.json")])["source"] == "data/x.mcap"
 
 
 def test_tf_derived_odometry(tiny_bags: dict[str, Path], tmp_path: Path, drive: Drive) -> None:
