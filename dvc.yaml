@@ -1,13 +1,18 @@
 # The whole chain, bags to Table I. Every stage calls an installed CLI and reads its own
-# section of params.yaml. To run on your own logs: point `bags:` in params.yaml at them,
-# and drop the `--ground-truth` flags (they only score registration and the map when a
-# ground-truth side file exists, as the simulator writes).
+# section of params.yaml, plus the robot profile that `robot:` names (robots/<name>.yaml).
+# To run on your own logs, edit params.yaml only: point `bags:` at them and `robot:` at
+# your robot's profile. `simulate --when-used` then writes no drive, and the
+# `--ground-truth` folders stay empty, so registration and the map are not scored.
 stages:
   simulate:
-    cmd: drift-data simulate --params params.yaml --report reports/pipeline/simulate.json
+    # --when-used: no drive when `bags:` points elsewhere (your own logs)
+    cmd: >-
+      drift-data simulate --when-used --params params.yaml
+      --report reports/pipeline/simulate.json
     deps:
       - pipeline/sim
     params:
+      - bags
       - simulate
     outs:
       - data/sim:
@@ -23,6 +28,14 @@ stages:
     params:
       - bags
       - extract
+      - robots/${robot}.yaml:
+          - lidar_topic
+          - odom_topic
+          - odom_frame
+          - base_frame
+          - lidar_model
+          - calibration
+          - sensor_metadata
     outs:
       - extract:
           cache: false
@@ -36,6 +49,11 @@ stages:
       - pipeline/geometry
     params:
       - register
+      - robots/${robot}.yaml:
+          - base_frame
+          - lidar_frame
+          - lidar_min_range_m
+          - odometry
     outs:
       - register:
           cache: false
@@ -53,6 +71,9 @@ stages:
       - pipeline/grids
     params:
       - map
+      - robots/${robot}.yaml:
+          - footprint_radius_m
+          - lidar_min_range_m
     outs:
       - map
       # the run's report (per-bag detail): an out, not a `dvc metrics show` column
@@ -75,10 +96,10 @@ stages:
       - split
       - shard.crop_radius_m
       - shard.voxel_m
-      - metrics.collision_radius
       - metrics.densify_m
-      - metrics.obstacle_z_min
-      - metrics.obstacle_z_max
+      - robots/${robot}.yaml:
+          - collision_radius_m
+          - height_band_m
     outs:
       - labels
       # the run's report (per-bag detail): an out, not a `dvc metrics show` column
@@ -101,10 +122,10 @@ stages:
     params:
       - shard
       - challenge
-      - metrics.collision_radius
       - metrics.densify_m
-      - metrics.obstacle_z_min
-      - metrics.obstacle_z_max
+      - robots/${robot}.yaml:
+          - collision_radius_m
+          - height_band_m
     outs:
       - dataset/train:
           cache: false
@@ -163,6 +184,9 @@ stages:
       params:
         - train
         - metrics
+        - robots/${robot}.yaml:
+            - collision_radius_m
+            - height_band_m
       outs:
         - runs/${key}/model.pt
         - runs/${key}/config.json
@@ -198,6 +222,9 @@ stages:
       params:
         - eval
         - metrics
+        - robots/${robot}.yaml:
+            - collision_radius_m
+            - height_band_m
       outs:
         - runs/${item}/eval_test/per_sample.parquet
         - runs/${item}/eval_test/trajectories.png
@@ -223,6 +250,9 @@ stages:
       params:
         - eval
         - metrics
+        - robots/${robot}.yaml:
+            - collision_radius_m
+            - height_band_m
       outs:
         - runs/${item}/eval_train/per_sample.parquet
         - runs/${item}/eval_train/trajectories.png
@@ -245,6 +275,9 @@ stages:
     params:
       - eval
       - metrics
+      - robots/${robot}.yaml:
+          - collision_radius_m
+          - height_band_m
     outs:
       - runs/drift_scene_shuffled/eval_test/per_sample.parquet
       - runs/drift_scene_shuffled/eval_test/trajectories.png
@@ -273,6 +306,9 @@ stages:
     params:
       - eval
       - metrics
+      - robots/${robot}.yaml:
+          - collision_radius_m
+          - height_band_m
     outs:
       - runs/drift_refined/eval_test/per_sample.parquet
       - runs/drift_refined/eval_test/trajectories.png
@@ -299,6 +335,9 @@ stages:
     params:
       - eval
       - metrics
+      - robots/${robot}.yaml:
+          - collision_radius_m
+          - height_band_m
     outs:
       - runs/drift_refined_scene_shuffled/eval_test/per_sample.parquet
       - runs/drift_refined_scene_shuffled/eval_test/trajectories.png
@@ -323,6 +362,9 @@ stages:
     params:
       - eval
       - metrics
+      - robots/${robot}.yaml:
+          - collision_radius_m
+          - height_band_m
     outs:
       - runs/line_refined/eval_test/per_sample.parquet
       - runs/line_refined/eval_test/trajectories.png

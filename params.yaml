@@ -15,6 +15,11 @@ executor:
   num_cpus: null          # ray's local cluster: CPUs (null: all of this machine's)
   temp_dir: .ray          # ray's local cluster: sessions, logs and sockets (keep the path short)
 
+# The robot: topics, frames, LiDAR, motion source, footprint and collision radii, and
+# the obstacle height band, in robots/<name>.yaml (pipeline/robot.py). Its keys appear in
+# the sections that use them, and must not be set in those sections as well.
+robot: husky_sim
+
 # Profiles: this file is the `quick` profile (the default `dvc repro`). The `bench`
 # profile (more worlds, longer drives) is the same chain with the overrides listed in
 # README "Profiles" (`dvc exp run -S ...`).
@@ -39,11 +44,7 @@ simulate:
   swerve_period_s: 1.0
 
 extract:
-  lidar_topic: null      # PointCloud2 topic; null auto-detects (densest, names like velodyne/points/lidar)
-  odom_topic: null       # nav_msgs/Odometry or /tf; null auto-detects (Odometry first, else TF)
   msg_dir: null          # folder of .msg files for ROS2 bags without type definitions
-  tf_parent: odom        # motion edge used when odometry is derived from TF
-  tf_child: base_link
   row_group_scans: 16    # scans per Parquet row group (bounds memory while streaming)
   zstd_level: 1
 
@@ -52,8 +53,6 @@ register:
   voxel_m: 0.2              # scan / local-map voxel for ICP
   map_voxel_m: 0.1          # voxel of the accumulated map.pcd
   max_odom_gap_s: 0.1       # odom samples further apart around a scan -> source "gap" (one 10 Hz period)
-  base_frame: base_link
-  lidar_frame: null         # null: the scans' header frame
   max_correspondence_m: 0.4
   max_iterations: 20
   min_fitness: 0.5          # below: fall back to the odometry increment
@@ -68,7 +67,6 @@ register:
   max_source_points: 3000
   ground_share: 0.3         # of those, at most this share from the ground (structure pins x, y, yaw)
   ground_below_m: -0.3      # sensor-frame z below which a point counts as ground-ish
-  min_range_m: 1.0          # the robot's own body
   seed: 0
   deskew: true              # motion-compensate sweeps with odometry (uses t_offset)
   fuse_odometry: true       # blend ICP with the odometry increment by information (degenerate scenes keep odometry)
@@ -80,18 +78,19 @@ register:
 
 map:
   resolution_m: 0.1
-  robot_radius_m: 0.35      # Husky half-width: the floor of the inflation
   inflation_m: 0.4          # collision radius 0.3 + half a cell 0.05 + range noise, rounded up (DESIGN §6)
   clearance_weight: 1.0
   clearance_decay_m: 0.5
   unknown_is_lethal: true
-  obstacle_z_min_m: 0.15    # obstacle band above the local ground
+  # the map's own obstacle band above the local ground. It starts 5 cm below the robot's
+  # height_band_m (robots/), as it did before the profile existed; taking the profile's
+  # band here would change every map and label (docs/DECISIONS.md "Robot profile")
+  obstacle_z_min_m: 0.15
   obstacle_z_max_m: 1.5
   ground_tolerance_m: 0.1
   ground_cell_m: 1.0        # coarse per-cell min-z ground estimate ...
   ground_window_m: 5.0      # ... grey-opened over this window (wider than obstacle footprints)
   max_range_m: 30.0
-  min_range_m: 1.0
   azimuth_bins: 1440        # 2-D beam traversal resolution (0.25 deg)
   free_margin_m: 0.15
   min_hits: 2               # evidence: scans that saw an obstacle in the cell ...
@@ -147,13 +146,11 @@ challenge:
   jerk_interpolation: cubic
   unknown_blocks_width: false
 
+# the collision radius and the obstacle band come from the robot profile (robots/)
 metrics:
   dt: 0.1
-  collision_radius: 0.3
   success_fde_m: 0.5
   densify_m: 0.05
-  obstacle_z_min: 0.2
-  obstacle_z_max: 1.5
 
 train:
   preset: quick
@@ -182,8 +179,6 @@ train:
   data:
     max_points: 4096
     max_obstacles: 1024
-    obstacle_z_min: 0.2
-    obstacle_z_max: 1.5
     val_fraction: 0.1
     obstacle_share: 0.5     # the point cap keeps obstacle points first, up to half of it
     augment: true           # random yaw rotation and mirroring of training rows

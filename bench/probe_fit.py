@@ -124,7 +124,10 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    from pipeline.config import load_params
+
+    # with the robot profile applied (its obstacle band reaches train.data)
+    params = load_params(ROOT / "params.yaml")
     for item in args.set:
         override(params, args.preset, item)
     cfg = train_config(params["train"], args.preset)

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -59,7 +58,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "probe_guidance.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    from pipeline.config import load_params
+
+    # with the robot profile applied (its obstacle band reaches train.data)
+    params = load_params(ROOT / "params.yaml")
     mcfg = M.MetricsConfig(**params.get("metrics", {}))
     planner, meta = planner_from_checkpoint(args.ckpt, torch.device("cpu"))
     dcfg = data_config_for(meta, mcfg)

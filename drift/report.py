@@ -673,7 +673,7 @@ def write_trajectory_grid(
             runs.setdefault(r.method.slug, r)
     if not runs:
         return None
-    mcfg = MetricsConfig()
+    fields = {f.name for f in dataclasses.fields(MetricsConfig)}
     columns: list[tuple[str, np.ndarray]] = []
     rows: list[dict[str, Any]] = []
     for slug, r in runs.items():
@@ -684,6 +684,9 @@ def write_trajectory_grid(
                 f"{err}; the trajectory grid plans with every run's checkpoint "
                 "(pass --no-grid for the tables and curves alone)"
             ) from err
+        # the obstacle band the run was trained and scored with (its robot's)
+        saved = meta.get("metrics_config") or {}
+        mcfg = MetricsConfig(**{k: v for k, v in saved.items() if k in fields})
         ds = ShardDataset(dataset, cfg.grid_split, data_config_for(meta, mcfg))
         idx = grid_indices(len(ds), cfg.grid_samples)
         if not idx:

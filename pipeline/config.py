@@ -31,9 +31,11 @@ def _announce(message: str) -> None:
         sys.stderr.write(message + "\n")
 
 
-#: the top-level names of params.yaml: one section per stage, plus the bag list
+#: the top-level names of params.yaml: one section per stage, plus the bag list and the
+#: robot profile's name (pipeline/robot.py)
 SECTIONS = (
     "bags",
+    "robot",
     "executor",
     "simulate",
     "extract",
@@ -76,6 +78,9 @@ def _where(section: Any, fallback: str) -> str:
 def load_params(path: Path | None = None) -> dict[str, Any]:
     """Read params.yaml (``path``, else ./params.yaml).
 
+    The robot profile that ``robot:`` names is applied: its values appear in the sections
+    that use them (:func:`pipeline.robot.apply`).
+
     Without either, the shipped params.yaml is read, and the command says so on stderr;
     where the package has none beside it (an installed wheel), every key takes its
     built-in default, which is said too.
@@ -107,7 +112,9 @@ def load_params(path: Path | None = None) -> dict[str, Any]:
                 f"{p}: {name}: unknown section{did_you_mean(str(name), SECTIONS)} "
                 "(fix or remove it)"
             )
-    return {k: _wrap(v, f"{p}: {k}") for k, v in data.items()}
+    from pipeline import robot
+
+    return robot.apply({k: _wrap(v, f"{p}: {k}") for k, v in data.items()}, p)
 
 
 def _wrap(value: Any, where: str) -> Any:

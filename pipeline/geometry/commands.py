@@ -29,12 +29,12 @@ def register_cmd(
         help="Folder of <source stem>.truth.parquet files; adds ATE figures to the report.",
     ),
     no_icp: bool = typer.Option(False, "--no-icp", help="Odometry only (skip ICP refinement)."),
-    odometry: str = typer.Option(
-        "wheel",
+    odometry: str | None = typer.Option(
+        None,
         "--odometry",
         help="wheel: each scan's guess from the log's odometry/TF; lidar: from KISS-ICP on "
         "the scans, for logs without odometry (written as lidar_odom.parquet for map and "
-        "label).",
+        "label). Default: the robot profile's odometry, else wheel.",
     ),
     report: Path | None = typer.Option(
         None, "--report", help="Where to write the run's JSON report (default OUT/summary.json)."
@@ -55,6 +55,8 @@ def register_cmd(
     cfg = from_section(
         RegisterConfig, section("register", params_path), icp=False if no_icp else None
     )
+    if odometry is None:
+        odometry = str(section("robot", params_path).get("odometry", "wheel"))
     if ground_truth is not None and not ground_truth.is_dir():
         raise InputNotFoundError(
             f"{ground_truth}: no such ground-truth folder; pass --ground-truth DIR"

@@ -102,9 +102,13 @@ def extract_cmd(
     ex = executor_config(
         params if params != DEFAULT_PARAMS or params.exists() else None, executor, address
     )
+    # the packet options: a flag, else the robot profile's field (robots/<name>.yaml)
+    robot = all_params.get("robot") or {}
+    calibration = calibration or _path_or_none(robot.get("calibration"))
+    sensor_metadata = sensor_metadata or _path_or_none(robot.get("sensor_metadata"))
     options = {
         "force": force,
-        "lidar_model": lidar_model,
+        "lidar_model": lidar_model or robot.get("lidar_model"),
         "calibration": calibration,
         "sensor_metadata": sensor_metadata,
     }
@@ -123,6 +127,10 @@ def extract_cmd(
                 _report(t.key, extract_bag(*t.args, **t.kwargs, on_progress=step))
     else:
         run_tasks(tasks, ex, description="extract", on_result=lambda t, r: _report(t.key, r))
+
+
+def _path_or_none(value: object) -> Path | None:
+    return Path(str(value)) if value else None
 
 
 def _report(bag: str, result: ExtractResult) -> None:

@@ -3,14 +3,42 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
+from pipeline.atomic import write_json, write_text
 from pipeline.cliutil import ADDRESS_OPTION, EXECUTOR_OPTION, handle_errors, info, progress
-from pipeline.config import from_section, section
+from pipeline.config import from_section, load_params, section
 from pipeline.executor import executor_config
 
 DEFAULT_OUT = Path("data/sim")
+#: what an unused simulation leaves in OUT (``--when-used``), and in OUT/truth
+UNUSED_NOTE = "NO_SIMULATION.md"
+
+
+def bags_read_from(patterns: Any, folder: Path) -> bool:
+    """Whether any ``bags:`` pattern names a path inside ``folder`` (no ``bags:`` at all
+    counts as yes: extract then has nothing else to read)."""
+    if isinstance(patterns, str):
+        patterns = [patterns]
+    if not patterns:
+        return True
+    root = Path(folder).resolve()
+    return any(Path(str(p)).resolve().is_relative_to(root) for p in patterns)
+
+
+def _write_unused(out_dir: Path, patterns: Any, report: Path | None) -> None:
+    """OUT with a note and an empty truth folder's note instead of a drive."""
+    why = (
+        f"No drive was simulated: params.yaml's `bags:` ({patterns}) reads no bag from "
+        f"{out_dir}/ (drift-data simulate --when-used). The truth/ folder is empty, so "
+        "registration and the map are not scored against a simulator's truth.\n"
+    )
+    write_text(out_dir / UNUSED_NOTE, why)
+    write_text(out_dir / "truth" / UNUSED_NOTE, why)
+    if report is not None:
+        write_json(Path(report), {"simulated": False, "bags": patterns})
 
 
 @handle_errors
@@ -35,6 +63,12 @@ def simulate_cmd(
     report: Path | None = typer.Option(
         None, "--report", help="JSON file for the run's timings (kept out of the bag folder)."
     ),
+    when_used: bool = typer.Option(
+        False,
+        "--when-used",
+        help="Simulate only if params.yaml's bags: reads from OUT; otherwise write OUT with "
+        "a note and an empty truth/ folder (the DAG on your own bags).",
+    ),
     executor: str | None = EXECUTOR_OPTION,
     address: str | None = ADDRESS_OPTION,
 ) -> None:
@@ -46,6 +80,14 @@ def simulate_cmd(
 
     sec = section("simulate", params)
     out_dir = out if out is not None else Path(sec.get("out", DEFAULT_OUT))
+    if when_used:
+        patterns = load_params(params).get("bags")
+        if not bags_read_from(patterns, out_dir):
+            _write_unused(out_dir, patterns, report)
+            info(f"simulate: bags: {patterns} reads nothing from {out_dir}; no drive simulated")
+            return
+    for note in (out_dir / UNUSED_NOTE, out_dir / "truth" / UNUSED_NOTE):
+        note.unlink(missing_ok=True)  # a note of an earlier unused run
     cfg = from_section(
         SimConfig,
         {k: v for k, v in sec.items() if k != "out"},
