@@ -163,7 +163,21 @@ def test_sick_2d_cloud_and_slash_frames(tmp_path: Path) -> None:
     assert "--lidar-topic /cloud_radar_track" in m["lidar"]["alternatives"]
     scans = ExtractFolder(res.out_dir).scans_table()
     assert scans.num_rows == 89
-    assert max(scans.column("n_points").to_pylist()) <= 541
+    # each scan keeps exactly its cloud's finite points off the origin (of 541), decoded
+    # here with numpy from the message's own field offsets
+    expected = []
+    with open_bag(bag) as r:
+        for raw_msg in r.messages(["/cloud"]):
+            msg = r.deserialize(raw_msg)
+            assert msg.width * msg.height == 541
+            off = {f.name: f.offset for f in msg.fields}
+            rows = np.frombuffer(bytes(msg.data), np.uint8).reshape(-1, msg.point_step)
+            xyz = np.stack(
+                [rows[:, off[k] : off[k] + 4].copy().view(np.float32)[:, 0] for k in "xyz"], 1
+            )
+            expected.append(int((np.isfinite(xyz).all(1) & (np.abs(xyz).sum(1) > 0)).sum()))
+    assert scans.column("n_points").to_pylist() == expected
+    assert min(expected) < 541  # the bag has invalid returns to drop
     tf = json.loads((res.out_dir / "tf_static.json").read_text())
     assert tf and all(
         not d["parent"].startswith("/") and not d["child"].startswith("/") for d in tf
@@ -227,13 +241,29 @@ def test_real_bad_inputs(rel: str, err: type[PipelineError], match: str, tmp_pat
 
 def test_truncated_mcap_extracts_prefix(tmp_path: Path) -> None:
     src = tmp_path / "full.mcap"
-    write_mcap(src, Drive(n_scans=6, n_odom=30), "ros2")
+    drive = Drive(n_scans=6, n_odom=30)
+    write_mcap(src, drive, "ros2")
     data = src.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.8)])
     res = extract_bag(cut, tmp_path / "out", ExtractConfig())
-    assert 0 < res.manifest["extracted"]["scans"] <= 6
+    # the bag is one zstd chunk and then its summary; 80 % cuts into the summary, so every
+    # message is readable (a cut inside the chunk loses them all), point for point
+    # against the points the bag was written from
+    k = res.manifest["extracted"]["scans"]
+    assert res.manifest["extracted"] == {"scans": 6, "odom": 30, "tf_static": 1}
+    seen = 0
+    for scan in ExtractFolder(res.out_dir).iter_scans():
+        want = cloud_points(scan.index, drive)[drive.n_nan :]
+        np.testing.assert_array_equal(scan.xyz[:, 0], want["x"])
+        np.testing.assert_array_equal(scan.xyz[:, 1], want["y"])
+        seen += 1
+    assert seen == k
     assert any("truncated" in w for w in res.manifest["warnings"])
+    inside = tmp_path / "inside.mcap"
+    inside.write_bytes(data[: int(len(data) * 0.5)])
+    with pytest.raises(MissingDataError, match=r"inside\.mcap: the log is empty"):
+        extract_bag(inside, tmp_path / "out2", ExtractConfig())
 
 
 @pytest.mark.parametrize("kind", ["ros1", "ros1-lz4", "ros2-mcap"])

@@ -145,10 +145,26 @@ def test_service_schemas_are_a_clean_types_error(rel: str, topic: str) -> None:
 
 
 def test_split_bag_reads_all_files() -> None:
-    with open_bag(REAL / "rosbag2-tests" / "wbag_mcap_split") as r:
+    root = REAL / "rosbag2-tests" / "wbag_mcap_split"
+    with open_bag(root) as r:
         assert len(r.content_files()) == 6  # metadata + 5 storage files
-        total = sum(1 for _ in r.messages())
-        assert total == sum(t.msgcount for t in r.topics.values()) > 6000
+        counted: dict[str, int] = {}
+        for m in r.messages():
+            counted[m.topic] = counted.get(m.topic, 0) + 1
+    # against what the five files' own summaries say, read with the mcap library
+    from mcap.reader import make_reader
+
+    expected: dict[str, int] = {}
+    files = sorted(root.glob("*.mcap"))
+    assert len(files) == 5
+    for f in files:
+        with f.open("rb") as fh:
+            summary = make_reader(fh).get_summary()
+            assert summary is not None and summary.statistics is not None
+            for cid, n in summary.statistics.channel_message_counts.items():
+                topic = summary.channels[cid].topic
+                expected[topic] = expected.get(topic, 0) + n
+    assert counted == expected and sum(counted.values()) == 6074
 
 
 def test_wrong_serialization_format_is_rejected() -> None:
