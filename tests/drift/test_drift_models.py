@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import importlib.util
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -280,9 +279,6 @@ def test_registry_errors(tiny_dataset: Path) -> None:
 def test_ablations_build_and_plan(
     ablate: str, tiny_dataset: Path, tiny_batch: dict[str, torch.Tensor]
 ) -> None:
-    module = {"gnn": "drift.models.bev", "gtgru": "drift.models.unet1d"}[ablate]
-    if importlib.util.find_spec(module) is None:
-        pytest.skip(f"{module} not written yet")
     p = build_planner(
         "drift", ablate, {**SMALL, "bev": {"cells": 16, "hidden": 8}}, load_stats(tiny_dataset)
     )

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jupytext
+import nbclient
 import pytest
 import torch
 
@@ -20,9 +22,6 @@ from drift.report import ReportConfig, write_report
 ROOT = Path(__file__).resolve().parents[2]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
 SMALL = {"ssp": {"hidden": 8, "layers": 1, "max_nodes": 32, "env_dim": 16}, "hidden": 16}
-
-jupytext = pytest.importorskip("jupytext")
-nbclient = pytest.importorskip("nbclient")
 
 
 @pytest.fixture(scope="module")

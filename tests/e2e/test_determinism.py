@@ -89,8 +89,7 @@ def _digests(root: Path) -> dict[str, str]:
 
 @pytest.mark.slow
 def test_chain_twice_gives_byte_identical_data_files(tmp_path: Path) -> None:
-    if not Path(DRIFT_DATA).exists():
-        pytest.skip("drift-data is not installed next to this interpreter")
+    assert Path(DRIFT_DATA).exists(), "drift-data is not installed next to this interpreter"
     env = dict(os.environ)
     env.update(DRIFT_NO_PROGRESS="1", MPLBACKEND="Agg", OMP_NUM_THREADS="2")
     params = _tiny_params(tmp_path)
