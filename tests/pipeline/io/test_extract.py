@@ -338,8 +338,24 @@ def test_damaged_bags_only_raise_pipeline_errors(
     path.write_bytes(bytes(data))
     out = tmp_path / "out"
     try:
-        extract_bag(path, out, ExtractConfig(), force=True)
-    except PipelineError:
-        pass
+        try:
+            res = extract_bag(path, out, ExtractConfig(), force=True)
+        except PipelineError as err:
+            # one line naming the file, and nothing left under an output name
+            assert "\n" not in str(err) and str(path) in str(err), str(err)
+            assert not list(out.rglob("manifest.json")) and not list(out.rglob("*.parquet"))
+            return
+        # what came out is whole: every scan the manifest counts, finite points, a
+        # readable odometry table
+        folder = ExtractFolder(res.out_dir)
+        assert folder.scans_table().num_rows == res.manifest["extracted"]["scans"]
+        n = 0
+        for scan in folder.iter_scans():
+            assert scan.xyz.ndim == 2 and scan.xyz.shape[1] == 3
+            assert np.isfinite(scan.xyz).all()
+            n += 1
+        assert n == res.manifest["extracted"]["scans"]
+        if folder.has_odometry:
+            assert len(folder.odom()["stamp_ns"]) == res.manifest["extracted"]["odom"]
     finally:
         shutil.rmtree(out, ignore_errors=True)
