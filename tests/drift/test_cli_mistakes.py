@@ -15,6 +15,16 @@ if TYPE_CHECKING:
     import pytest
 
 
+def _one_error_line(stderr: str) -> str:
+    """The one ``error:`` line of ``stderr``, which must be its last line and the only
+    one (progress and ``params:`` lines may come before it), with no traceback."""
+    lines = stderr.strip().splitlines()
+    errors = [line for line in lines if line.startswith("error:")]
+    assert len(errors) == 1 and lines[-1] == errors[0], lines
+    assert "Traceback" not in stderr
+    return errors[0]
+
+
 def test_eval_of_an_empty_split_is_one_line_not_a_bug(tmp_path: Path, tiny_dataset: Path) -> None:
     import shutil
 
@@ -32,7 +42,7 @@ def test_eval_of_an_empty_split_is_one_line_not_a_bug(tmp_path: Path, tiny_datas
         app, ["eval", "line", str(shards), "--split", "challenge", "--out", str(out)]
     )
     assert result.exit_code == ExitCode.MISSING_DATA, result.output
-    line = result.stderr.strip().splitlines()[-1]
+    line = _one_error_line(result.stderr)
     assert "challenge: the challenge split holds no samples; loosen the criteria" in line
 
 
@@ -69,7 +79,7 @@ def test_a_corrupt_checkpoint_is_one_line_with_the_bad_format_code(
             result = CliRunner().invoke(app, argv)
             (run / name).write_bytes(good[name])
             assert result.exit_code == ExitCode.BAD_FORMAT, (name, result.output)
-            line = result.stderr.strip().splitlines()[-1]
+            line = _one_error_line(result.stderr)
             assert line.startswith(f"error: {run / name}: not a readable torch checkpoint"), line
 
 

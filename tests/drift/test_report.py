@@ -310,11 +310,15 @@ def test_cli_errors_are_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     monkeypatch.chdir(tmp_path)
     result = CliRunner().invoke(app, ["report", "missing-runs"])
     assert result.exit_code == 3
-    assert result.output.strip().startswith("error: missing-runs: runs folder not found")
+    # one error line, the last (a `params:` line saying which file was read may precede it)
+    lines = result.stderr.strip().splitlines()
+    assert [line for line in lines if line.startswith("error:")] == lines[-1:]
+    assert lines[-1].startswith("error: missing-runs: runs folder not found")
     assert "Traceback" not in result.output
     result = CliRunner().invoke(app, ["report", "--params", "absent.yaml"])
     assert result.exit_code == 3
-    assert "params file not found" in result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "absent.yaml: params file not found" in lines[0], lines
 
 
 def test_trajectory_grid_from_checkpoints(tmp_path: Path, tiny_dataset: Path) -> None:

@@ -144,7 +144,8 @@ def test_errors_are_one_line_with_exit_codes(dataset: Path, tmp_path: Path) -> N
     r = tmp_path / "r"
     result = run(str(tmp_path / "nope"), "--report", str(r / "challenge.json"))
     assert result.exit_code == 3
-    assert "dataset folder not found" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert "nope: dataset folder not found" in result.stderr
     # --split is a fixed choice, as in `drift eval`; the help and the error list it
     result = run(str(dataset), "--split", "val", "--report", str(r / "challenge.json"))
     assert result.exit_code == 2
@@ -154,6 +155,7 @@ def test_errors_are_one_line_with_exit_codes(dataset: Path, tmp_path: Path) -> N
     params.write_text("challenge:\n  mode: most\n")
     result = run(str(dataset), "--params", str(params), "--report", str(r / "challenge.json"))
     assert result.exit_code == 4
+    assert len(result.stderr.strip().splitlines()) == 1
     assert "challenge.mode 'most' is not one of any, all" in result.stderr
     result = run(str(dataset), "--mode", "most", "--report", str(r / "challenge.json"))
     assert result.exit_code == 2
