@@ -142,11 +142,11 @@ def inspect_bag(bag: Path, msg_dir: Path | None = None) -> Inspection:
             if lidar.kind == "pointcloud2" and lidar.topic is not None:
                 out.lidar["layout"] = _point_layout(reader, lidar.topic)
             if lidar.kind == "ouster" and ouster_topics(reader.topics)[1] is None:
-                fix = "drift-data extract BAG --sensor-metadata FILE"
+                fix = "sensor_metadata: FILE in the robot profile (extract --sensor-metadata)"
                 out.missing.append({"stage": "extract", "what": "no Ouster metadata", "fix": fix})
         except PipelineError as err:
             out.lidar = {"topic": None, "error": str(err)}
-            fix = "record PointCloud2, or pass --lidar-topic TOPIC"
+            fix = "record PointCloud2, or lidar_topic: TOPIC in the robot profile (--lidar-topic)"
             out.missing.append({"stage": "extract", "what": "no LiDAR it can read", "fix": fix})
         try:
             motion = choose_motion(reader.topics, None, bag)
@@ -155,7 +155,8 @@ def inspect_bag(bag: Path, msg_dir: Path | None = None) -> Inspection:
                 out.missing.append({
                     "stage": "register, map, label",
                     "what": "no odometry and no /tf",
-                    "fix": "drift-data register --odometry lidar (KISS-ICP), or --odom-topic",
+                    "fix": "odometry: lidar in the robot profile (register --odometry lidar: "
+                    "KISS-ICP), or odom_topic: TOPIC",
                 })  # fmt: skip
         except PipelineError as err:
             out.motion = {"topic": None, "error": str(err)}
@@ -165,14 +166,14 @@ def inspect_bag(bag: Path, msg_dir: Path | None = None) -> Inspection:
             out.missing.append({
                 "stage": "register",
                 "what": f"no static TF to the LiDAR frame '{lidar_frame}'",
-                "fix": f"params register.base_frame: {lidar_frame} (or publish base_link -> "
+                "fix": f"base_frame: {lidar_frame} in the robot profile (or publish base_link -> "
                 f"{lidar_frame} in /tf_static)",
             })  # fmt: skip
         elif "base_link" not in frames and out.motion.get("kind") != "none":
             out.missing.append({
                 "stage": "register",
                 "what": "no base_link frame in the TF tree",
-                "fix": "params register.base_frame: the robot frame of your odometry",
+                "fix": "base_frame: the robot frame of your odometry, in the robot profile",
             })  # fmt: skip
     return out
 

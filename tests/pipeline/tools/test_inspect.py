@@ -32,7 +32,11 @@ def test_the_ouster_mcap_shows_its_layout_tree_and_missing_motion() -> None:
     assert [f["name"] for f in layout["fields"]][:3] == ["x", "y", "z"]
     assert {"parent": "os1_sensor", "child": "os1_lidar", "from": "/tf_static"} in ins["tf_edges"]
     assert ins["motion"]["kind"] == "none"
-    assert any("--odometry lidar" in m["fix"] for m in ins["missing"])
+    # the fix names the robot profile's field and the flag
+    assert any(
+        "odometry: lidar in the robot profile" in m["fix"] and "--odometry lidar" in m["fix"]
+        for m in ins["missing"]
+    )
 
 
 def test_packet_bags_name_their_packets_and_the_decoder() -> None:
