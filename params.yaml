@@ -163,7 +163,7 @@ train:
     coll: 1.0
     stage2_smooth_mult: 2.0
     stage2_coll_mult: 3.0
-    r_safe: 0.3             # = metrics.collision_radius: 0.4 and 0.45 kept the overfit test off its goals (docs/DECISIONS.md)
+    r_safe: 0.3             # = the robot's collision_radius_m (robots/): 0.4 and 0.45 kept the overfit test off its goals (docs/DECISIONS.md)
     dtw_gamma: 0.1
     coll_step_m: 0.1        # L_coll along the densified path (null: the paper's waypoints only)
     aux_t_power: 0.5        # imit/smooth/coll of a row weighted by alpha_bar_t^0.5
