@@ -50,6 +50,21 @@ def _fresh_clone(dst: Path) -> None:
     subprocess.run([*git, "commit", "-q", "-m", "clone"], cwd=dst, check=True)
 
 
+def _venv_env(**extra: str) -> dict[str, str]:
+    """This environment for a DAG run in a clone: the suite's venv first on PATH, no
+    virtualenv or PYTHONPATH of the caller's, no analytics or progress bars, one thread."""
+    bin_dir = Path(sys.executable).parent
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
+    env.update(
+        PATH=f"{bin_dir}{os.pathsep}{env.get('PATH', '')}",
+        DVC_NO_ANALYTICS="1",
+        DRIFT_NO_PROGRESS="1",
+        OMP_NUM_THREADS="1",
+        **extra,
+    )
+    return env
+
+
 def _plain_path() -> str:
     """The caller's PATH without any virtualenv's bin folder (a newcomer's shell)."""
     venv_bins = {str(Path(sys.executable).parent), str(Path(sys.prefix) / "bin")}

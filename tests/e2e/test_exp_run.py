@@ -8,7 +8,6 @@ the README says to export DVC_SITE_CACHE_DIR first, as the make targets do.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any
 
 import pytest
 import yaml
-from test_dag_smoke import _fresh_clone, _tiny
+from test_dag_smoke import _fresh_clone, _tiny, _venv_env
 
 
 def _named(node: Any, name: str) -> list[dict[str, Any]]:
@@ -43,14 +42,7 @@ def test_a_temp_experiment_trains_with_another_preset(tmp_path: Path) -> None:
     git = ["git", "-c", "user.name=ci", "-c", "user.email=ci@example.invalid"]
     subprocess.run([*git, "commit", "-qam", "tiny"], cwd=work, check=True)
     bin_dir = Path(sys.executable).parent
-    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
-    env.update(
-        PATH=f"{bin_dir}{os.pathsep}{env.get('PATH', '')}",
-        DVC_NO_ANALYTICS="1",
-        DRIFT_NO_PROGRESS="1",
-        OMP_NUM_THREADS="1",
-        DVC_SITE_CACHE_DIR=str(work / ".dvc" / "site_cache"),
-    )
+    env = _venv_env(DVC_SITE_CACHE_DIR=str(work / ".dvc" / "site_cache"))
     # the long preset cut to the tiny profile's size, one row: the stage and its upstream
     long = "train.presets.long"
     small = {"max_steps": 2, "epochs": 1, "stage1_epochs": 1, "batch_size": 4,

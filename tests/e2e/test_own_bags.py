@@ -7,7 +7,6 @@ pipeline they are logs like any other. Nothing in dvc.yaml is edited.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -15,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from test_dag_smoke import _fresh_clone, _tiny
+from test_dag_smoke import _fresh_clone, _tiny, _venv_env
 
 from pipeline.sim.bagwriter import TOPICS
 
@@ -28,13 +27,7 @@ def test_dvc_repro_runs_on_own_bags_through_params_alone(tmp_path: Path) -> None
     work.mkdir()
     _fresh_clone(work)
     bin_dir = Path(sys.executable).parent
-    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
-    env.update(
-        PATH=f"{bin_dir}{os.pathsep}{env.get('PATH', '')}",
-        DVC_NO_ANALYTICS="1",
-        DRIFT_NO_PROGRESS="1",
-        OMP_NUM_THREADS="1",
-    )
+    env = _venv_env()
     # the team's logs: a ROS1 bag in a folder of their own, with no simulator side files
     logs = work / "logs"
     sim = [bin_dir / "drift-data", "simulate", "--out", str(tmp_path / "sim"), "--worlds", "1",
