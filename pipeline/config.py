@@ -100,12 +100,7 @@ def load_params(path: Path | None = None) -> dict[str, Any]:
         )
     if p.is_dir():
         raise ParamsError(f"{p}: is a folder; pass the params.yaml file itself")
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise BagFormatError(f"{p}: not valid YAML ({err}); fix the file") from err
-    if not isinstance(data, dict):
-        raise BagFormatError(f"{p}: expected a mapping of sections at the top level")
+    data = read_mapping(p, "sections at the top level")
     for name in data:
         if name not in SECTIONS:
             raise ParamsError(
@@ -115,6 +110,21 @@ def load_params(path: Path | None = None) -> dict[str, Any]:
     from pipeline import robot
 
     return robot.apply({k: _wrap(v, f"{p}: {k}") for k, v in data.items()}, p)
+
+
+def read_mapping(path: Path, what: str) -> dict[str, Any]:
+    """A YAML file that must hold one mapping (params.yaml, a robot profile).
+
+    Raises:
+        BagFormatError: not valid YAML, or not a mapping (``expected a mapping of WHAT``).
+    """
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except yaml.YAMLError as err:
+        raise BagFormatError(f"{path}: not valid YAML ({err}); fix the file") from err
+    if not isinstance(data, dict):
+        raise BagFormatError(f"{path}: expected a mapping of {what}")
+    return data
 
 
 def _wrap(value: Any, where: str) -> Any:

@@ -24,9 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from pipeline.errors import BagFormatError, InputNotFoundError, ParamsError
+from pipeline.errors import InputNotFoundError, ParamsError
 
 #: the shipped profiles (``robots/`` of the project)
 SHIPPED_ROBOTS = Path(__file__).resolve().parents[1] / "robots"
@@ -133,15 +131,10 @@ def profile_path(name: str, params_file: Path | None) -> Path:
 
 def load(name: str, params_file: Path | None = None) -> tuple[RobotProfile, Path]:
     """The profile ``robot: name`` names, checked like a params section."""
-    from pipeline.config import Section, from_section
+    from pipeline.config import Section, from_section, read_mapping
 
     path = profile_path(name, params_file)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise BagFormatError(f"{path}: not valid YAML ({err}); fix the file") from err
-    if not isinstance(data, dict):
-        raise BagFormatError(f"{path}: expected a mapping of profile fields")
+    data = read_mapping(path, "profile fields")
     if isinstance(data.get("height_band_m"), list):
         data["height_band_m"] = tuple(data["height_band_m"])
     return from_section(RobotProfile, Section(data, str(path))), path
