@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import json
 import os
 import re
 import shutil
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -127,6 +130,37 @@ def write_table(target: Path, table: pa.Table) -> None:
     """Write one Parquet file (zstd) atomically."""
     with atomic_path(target) as tmp:
         pq.write_table(table, tmp, compression=PARQUET_COMPRESSION)
+
+
+#: every entry of :func:`write_npz` carries this stamp (the zip format's earliest date)
+_NPZ_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+def npz_bytes(arrays: dict[str, Any]) -> bytes:
+    """A compressed ``.npz`` (what ``np.load`` reads) whose bytes depend on the arrays only.
+
+    ``np.savez_compressed`` opens each entry with ``force_zip64=True``, and what CPython
+    writes into that entry's local header changed between patch releases (3.11.2 and
+    3.11.7 give different bytes for the same arrays). Each entry here is a whole ``.npy``
+    written in one call, with a fixed date and no zip64 records (entries stay far below
+    4 GiB), so the headers are the same under every CPython; the deflate stream is zlib's
+    (docs/DECISIONS.md "One answer per input").
+    """
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", allowZip64=False) as zf:
+        for name, value in arrays.items():
+            npy = io.BytesIO()
+            np.lib.format.write_array(npy, np.asanyarray(value), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_NPZ_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o600 << 16
+            zf.writestr(info, npy.getvalue())
+    return buf.getvalue()
+
+
+def write_npz(target: Path, **arrays: Any) -> None:
+    """Write :func:`npz_bytes` of ``arrays`` atomically."""
+    write_bytes(target, npz_bytes(arrays))
 
 
 @contextlib.contextmanager

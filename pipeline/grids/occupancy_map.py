@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_path
+from pipeline.atomic import write_npz
 from pipeline.errors import InputNotFoundError
 
 FREE = 0
@@ -57,16 +57,15 @@ class OccupancyMap:
         return (iyx[..., 0] >= 0) & (iyx[..., 0] < h) & (iyx[..., 1] >= 0) & (iyx[..., 1] < w)
 
     def save(self, path: Path) -> None:
-        with atomic_path(Path(path)) as tmp, tmp.open("wb") as fh:
-            np.savez_compressed(
-                fh,
-                grid=self.grid.astype(np.uint8),
-                lethal=self.lethal.astype(bool),
-                cost=self.cost.astype(np.float32),
-                origin=np.asarray(self.origin, dtype=np.float64),
-                resolution=np.float64(self.resolution),
-                inflation_m=np.float64(self.inflation_m),
-            )
+        write_npz(
+            Path(path),
+            grid=self.grid.astype(np.uint8),
+            lethal=self.lethal.astype(bool),
+            cost=self.cost.astype(np.float32),
+            origin=np.asarray(self.origin, dtype=np.float64),
+            resolution=np.float64(self.resolution),
+            inflation_m=np.float64(self.inflation_m),
+        )
 
     @classmethod
     def load(cls, path: Path) -> OccupancyMap:

@@ -33,7 +33,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline import __version__
-from pipeline.atomic import atomic_path, params_hash, write_json, write_table
+from pipeline.atomic import params_hash, write_json, write_npz, write_table
 from pipeline.errors import UsageError
 from pipeline.sim.bagwriter import TOPICS, MultiBagWriter, bag_paths
 from pipeline.sim.config import FORMATS, SimConfig, world_stem
@@ -90,8 +90,7 @@ def occupancy_in_odom(world: World, cfg: SimConfig, d: Drive) -> tuple[np.ndarra
 
 
 def _write_occupancy(path: Path, grid: np.ndarray, origin: np.ndarray, res: float) -> None:
-    with atomic_path(path) as tmp, tmp.open("wb") as fh:
-        np.savez_compressed(fh, grid=grid, origin=origin, resolution=np.float64(res))
+    write_npz(path, grid=grid, origin=origin, resolution=np.float64(res))
 
 
 def _sweep_poses(d: Drive, t0: float, n_cols: int, period: float) -> np.ndarray:
