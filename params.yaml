@@ -75,6 +75,16 @@ register:
   prior_sigma_deg: 0.05
   level: true               # level trajectory + map by the plane of the driven path (start tilt is unobservable)
   level_min_extent_m: 5.0
+  # loop closure after the sequential pass: revisits checked by ICP, a planar pose graph
+  # (pipeline/geometry/loop_closure.py; docs/DECISIONS.md "Loop closure")
+  loops:
+    enabled: true
+    keyframe_dist_m: 2.0
+    search_radius_m: 6.0    # drift at a revisit stays under this (xy, current estimate)
+    min_gap_s: 30.0         # a candidate this much earlier, else it is odometry
+    min_fitness: 0.6
+    max_rmse_m: 0.16
+    max_correction_m: 4.0
 
 map:
   resolution_m: 0.1

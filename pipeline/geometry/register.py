@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,6 +21,7 @@ from pipeline.config import as_dict
 from pipeline.errors import MissingDataError, UsageError
 from pipeline.geometry.deskew import Deskewer
 from pipeline.geometry.leveling import leveling_transform
+from pipeline.geometry.loop_closure import Keyframes, LoopConfig, apply_corrections, close_loops
 from pipeline.geometry.poses import (
     SOURCE_EMPTY,
     SOURCE_GAP,
@@ -95,6 +96,8 @@ class RegisterConfig:
         level: rotate the registered trajectory and map so that the plane fitted
             to the driven path is level (the start tilt is unobservable otherwise).
         level_min_extent_m: path spread (std) a direction needs to be leveled.
+        loops: loop closure after the sequential pass (:mod:`.loop_closure`; off by
+            default).
     """
 
     icp: bool = True
@@ -126,6 +129,7 @@ class RegisterConfig:
     deskew: bool = True
     level: bool = True
     level_min_extent_m: float = 5.0
+    loops: LoopConfig = field(default_factory=LoopConfig)
 
     def icp_config(self) -> IcpConfig:
         return IcpConfig(
@@ -247,6 +251,8 @@ def register_bag(
     prev_odom: np.ndarray | None = None
     prev_ref: np.ndarray | None = None
     n_icp_tried = 0
+    # loop closure moves poses after the pass, so map.pcd is then built in a second one
+    keyframes = Keyframes(cfg.loops) if (use_icp and cfg.loops.enabled) else None
 
     with progress() as bar:
         task = bar.add_task(f"register {folder.bag_id}", total=n)
@@ -291,9 +297,22 @@ def register_bag(
                     pose = se3_compose(res.pose, se3_inverse(t_base_lidar))
                     if res.accepted:
                         source[i] = SOURCE_ICP
-                vmap.add(transform_points(se3_compose(pose, t_base_lidar), xyz))
+                        if keyframes is not None:
+                            keyframes.offer(i, int(stamps[i]), se3_compose(pose, t_base_lidar), xyz)
+                if keyframes is None:
+                    vmap.add(transform_points(se3_compose(pose, t_base_lidar), xyz))
             ref_pos[i], ref_q[i] = se3_parts(pose)
             prev_odom, prev_ref = t_odom, pose
+    loop_report: dict[str, Any] | None = None
+    if keyframes is not None:
+        corr, loop_report = close_loops(keyframes, threads=threads)
+        finite = np.isfinite(ref_pos).all(axis=1)
+        if len(keyframes.stamp_ns) and finite.any():
+            kf_t = np.asarray(keyframes.stamp_ns, dtype=np.int64)
+            ref_pos[finite], ref_q[finite] = apply_corrections(
+                stamps[finite], ref_pos[finite], ref_q[finite], kf_t, corr
+            )
+        vmap = _map_points(folder, cfg, ref_pos, ref_q, extrinsics, deskewer, source)
     level_t = np.eye(4)
     if (cfg.icp or lidar_track is not None) and cfg.level:
         finite = np.isfinite(ref_pos).all(axis=1)
@@ -340,6 +359,7 @@ def register_bag(
             # local-map windows restarted after a run of rejected scans
             "window_restarts": icp.restarts if icp is not None else 0,
         },
+        **({"loops": loop_report} if loop_report is not None else {}),
         "map_points": len(vmap),
         # T_base_lidar per LiDAR frame, so later stages move scans exactly as here
         "extrinsics": {k: v.tolist() for k, v in extrinsics.items()},
@@ -369,6 +389,31 @@ def register_bag(
         write_pcd(str(tmp / MAP_PCD), transform_points(level_t, vmap.points()))
         write_json(tmp / REPORT, {k: v for k, v in report.items() if k not in TIMING_KEYS})
     return report, True
+
+
+def _map_points(
+    folder: ExtractFolder,
+    cfg: RegisterConfig,
+    ref_pos: np.ndarray,
+    ref_q: np.ndarray,
+    extrinsics: dict[str, np.ndarray],
+    deskewer: Deskewer | None,
+    source: np.ndarray,
+) -> VoxelMap:
+    """``map.pcd``'s points from the final poses (a second pass over the scans)."""
+    vmap = VoxelMap(cfg.map_voxel_m)
+    used = (source == SOURCE_ICP) | (source == SOURCE_ODOM)
+    for scan in folder.iter_scans(with_time=cfg.deskew):
+        i = scan.index
+        if not used[i]:
+            continue
+        t_base_lidar = extrinsics[(cfg.lidar_frame or scan.frame_id).lstrip("/")]
+        xyz = scan.xyz
+        if deskewer is not None:
+            xyz = deskewer.apply(xyz, scan.t_offset, scan.stamp_ns, t_base_lidar)
+        pose = se3(ref_pos[i], ref_q[i])
+        vmap.add(transform_points(se3_compose(pose, t_base_lidar), xyz))
+    return vmap
 
 
 def _extrinsic_or_none(tf_static: Any, base: str, frame: str) -> np.ndarray | None:
@@ -420,6 +465,8 @@ def summarize(reports: list[dict[str, Any]]) -> dict[str, Any]:
         }
         if "ate" in r:
             entry["ate"] = r["ate"]
+        if "loops" in r:
+            entry["loops"] = r["loops"]
         bags[r["bag_id"]] = entry
     return {"bags": bags, "n_bags": len(bags)}
 
