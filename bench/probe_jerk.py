@@ -7,11 +7,12 @@ checkpoint under each sampler of ``--samplers`` and reports, with the project's 
 - the jerk per third difference along the plan (origin prepended), for the plans and for
   the ground truth, to tell a wiggle at the start (the first waypoint against the
   origin) from one spread along the plan;
-- the same scores for the ground truth itself, and after each ``--smooth`` filter (a fixed linear map of the 16 waypoints
-  with the origin held): ``none``, ``ma3`` (3-tap moving average), ``sg5`` (a cubic
-  Savitzky–Golay fit over 5 waypoints), ``polyD`` (a least-squares polynomial of degree D in
-  time through the origin: ``poly5`` is a quintic), ``mjL`` (least squares with λ = L times the summed squared
-  third differences, the origin held).
+- the same scores for the ground truth itself, and after each ``--smooth`` filter (a
+  fixed linear map of the 16 waypoints with the origin held): ``none``, ``ma3`` (3-tap
+  moving average), ``sg5`` (a cubic Savitzky–Golay fit over 5 waypoints), ``polyD`` (a
+  least-squares polynomial of degree D in time through the origin: ``poly5`` is a
+  quintic), ``mjL`` (least squares with λ = L times the summed squared third
+  differences, the origin held).
 
 Prints one JSON line and writes it (``--out``).
 
@@ -119,8 +120,10 @@ def main() -> None:
         "step": meta.get("step"),
         "rows": len(rows),
         "line_hit_rows": int(line_hit.sum()),
-        "gt": {"Jerk": round(float(d3(gt).mean()), 1),
-               "jerk_by_index": [round(float(v), 1) for v in d3(gt).mean(0)]},  # fmt: skip
+        "gt": {
+            "Jerk": round(float(d3(gt).mean()), 1),
+            "jerk_by_index": [round(float(v), 1) for v in d3(gt).mean(0)],
+        },
         "samplers": {},
     }
     gfull = M.with_origin(gt.astype(np.float64))

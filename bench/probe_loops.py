@@ -125,7 +125,7 @@ def main() -> None:
             "fitness": q("fitness"),
             "rmse_m": q("rmse_m"),
             "shift_m": q("shift_m"),
-        },  # fmt: skip
+        },
         "loops": loops,
         "xy_ate_m": {k: round(v["xy_rmse_m"], 3) for k, v in scores.items()},
         "xy_ate_se2_aligned_m": {

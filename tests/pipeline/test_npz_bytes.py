@@ -42,7 +42,7 @@ def _local_headers(data: bytes) -> list[dict[str, int]]:
     out = []
     for off in offsets:
         assert data[off : off + 4] == LOCAL
-        _ver, flags, _method, mtime, mdate, _crc, csize, usize, nlen, xlen = struct.unpack(
+        _ver, flags, _method, mtime, mdate, _crc, csize, usize, _nlen, xlen = struct.unpack(
             "<HHHHHIIIHH", data[off + 4 : off + 30]
         )
         out.append({"flags": flags, "time": mtime, "date": mdate, "csize": csize,
