@@ -398,7 +398,15 @@ def _ouster_decoder(reader: BagReader, bag: Path, sensor_metadata: Path | None) 
     _, topic = ouster_topics(reader.topics)
     if topic is not None:
         for msg in reader.messages([topic]):
-            return OusterDecoder(str(reader.deserialize(msg).data), f"{bag} {topic}")
+            text = getattr(reader.deserialize(msg), "data", None)
+            if not isinstance(text, str):
+                # a damaged type definition can decode the message without its field
+                raise BagFormatError(
+                    f"{bag}: the Ouster metadata message on {topic} has no text 'data' field "
+                    "(the log's type definition is damaged); pass the sensor's metadata JSON "
+                    "with --sensor-metadata FILE"
+                )
+            return OusterDecoder(text, f"{bag} {topic}")
     raise MissingDataError(
         f"{bag}: Ouster packets but no sensor metadata topic (std_msgs/String '.../metadata'); "
         "pass the sensor's metadata JSON with --sensor-metadata FILE"

@@ -182,10 +182,13 @@ def decode(
 
 def _time_offsets(raw: np.ndarray, stamp_ns: int) -> np.ndarray:
     if raw.dtype.kind == "f":
-        secs = raw.astype(np.float64)
-        if secs.size and float(np.nanmax(np.abs(secs))) > ABSOLUTE_TIME_S:
-            secs = secs - stamp_ns / NS_PER_S
-        return secs.astype(np.float32)
+        # damaged bytes can hold signalling NaNs and huge values, whose casts raise
+        # numpy's invalid and overflow flags (a warning line per scan on stderr)
+        with np.errstate(invalid="ignore", over="ignore"):
+            secs = raw.astype(np.float64)
+            if secs.size and float(np.nanmax(np.abs(secs))) > ABSOLUTE_TIME_S:
+                secs = secs - stamp_ns / NS_PER_S
+            return secs.astype(np.float32)
     ns = raw.astype(np.int64)
     if ns.size and int(ns.max()) > ABSOLUTE_TIME_S * NS_PER_S:
         ns = ns - np.int64(stamp_ns)

@@ -153,3 +153,23 @@ def test_an_unknown_lidar_model_is_a_usage_error(tmp_path: Path) -> None:
     assert result.exit_code == ExitCode.USAGE
     assert "--lidar-model VLP17: not a Velodyne model" in result.stderr
     assert "VLP16" in result.stderr
+
+
+def test_a_metadata_message_without_its_text_field_is_a_format_error(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    # found by bench/fuzz.py (seed 3, a bit flip in the bag's std_msgs/String definition):
+    # the metadata message decoded without a 'data' field and extract raised AttributeError
+    from types import SimpleNamespace
+
+    from pipeline.io.readers.base import BagReader
+
+    monkeypatch.setattr(BagReader, "deserialize", lambda self, msg: SimpleNamespace(dbta="{}"))
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["extract", str(OUSTER), "--out", str(out)])
+    assert result.exit_code == ExitCode.BAD_FORMAT, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, result.output
+    assert "no text 'data' field" in lines[0] and "--sensor-metadata" in lines[0]
+    assert "Traceback" not in result.output
+    assert not out.exists() or not any(p.is_dir() for p in out.iterdir())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import warnings
 
 import numpy as np
 import pytest
@@ -159,6 +160,33 @@ def test_time_rules_integer_ns_and_absolute_float() -> None:
         stamp_ns=stamp,
     )
     np.testing.assert_allclose(cloud2.t_offset, [0.01, 0.02], atol=1e-5)  # type: ignore[arg-type]
+
+
+def test_damaged_float_times_decode_without_numpy_warnings() -> None:
+    # found by bench/fuzz.py under -W error: a signalling NaN in a float32 time field
+    # (0x7fa00000) set numpy's invalid flag on the cast, a warning line per scan; huge
+    # float64 times overflow float32. Both decode, silently, to non-finite offsets.
+    pts = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("t", "<u4")])
+    pts["x"] = 1.0
+    pts["t"] = [0x7FA00000, 0, 0x3D4CCCCD]  # sNaN, 0.0, 0.05
+    fields = [*_xyz_fields(), FieldSpec("t", 12, 7)]
+    wide = np.zeros(2, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("t", "<f8")])
+    wide["x"] = 1.0
+    wide["t"] = [1e300, 0.01]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cloud = decode(
+            fields, pts.tobytes(), width=3, height=1, point_step=16, row_step=48,
+            is_bigendian=False,
+        )  # fmt: skip
+        cloud2 = decode(
+            [*_xyz_fields(), FieldSpec("t", 12, 8)], wide.tobytes(), width=2, height=1,
+            point_step=20, row_step=40, is_bigendian=False, stamp_ns=10**18,
+        )  # fmt: skip
+    assert cloud.t_offset is not None and cloud2.t_offset is not None
+    assert np.isnan(cloud.t_offset[0])
+    np.testing.assert_allclose(cloud.t_offset[1:], [0.0, 0.05], rtol=1e-6)
+    assert not np.isfinite(cloud2.t_offset).all()
 
 
 def test_channel_is_ring_and_zero_points_dropped() -> None:
