@@ -100,9 +100,15 @@ map:
   ground_tolerance_m: 0.1
   ground_cell_m: 1.0        # coarse per-cell min-z ground estimate ...
   ground_window_m: 5.0      # ... grey-opened over this window (wider than obstacle footprints)
-  max_range_m: 30.0
-  azimuth_bins: 1440        # 2-D beam traversal resolution (0.25 deg)
+  # returns farther than this are not used: a VLP-16 at 0.6 m sees a low obstacle
+  # beyond ~20 m only at its foot, below the band (docs/DECISIONS.md "What the map
+  # misses, and why"; bench/probe_map_passes.py)
+  max_range_m: 20.0
+  azimuth_bins: 1440        # beam traversal resolution (0.25 deg)
   free_margin_m: 0.15
+  # a beam clears a cell only where it runs at most this high above the ground there
+  # (null: at any height); a beam over a low rock says nothing of the rock's cells
+  beam_pass_height_m: 0.3
   min_hits: 2               # evidence: scans that saw an obstacle in the cell ...
   occupied_ratio: 0.25      # ... and hits / (hits + beam passes)
   align_range_m: 12.0       # per-scan plane fit of near ground residuals (removes height/tilt offsets)

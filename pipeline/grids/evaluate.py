@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from pipeline.grids.occupancy_map import OCCUPIED, UNKNOWN, OccupancyMap
+from pipeline.grids.occupancy_map import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 TRUTH_GRID_SUFFIX = ".occupancy.npz"
 
@@ -57,10 +57,15 @@ def precision_recall(
     actual = true_occ & known
     tp_p = int((pred & near_true).sum())
     tp_r = int((actual & near_ours).sum())
+    on_grid = true_occ & inside
+    missed_free = on_grid & (m.grid == FREE) & ~near_ours
     return {
         "precision": tp_p / int(pred.sum()) if pred.any() else float("nan"),
         "recall": tp_r / int(actual.sum()) if actual.any() else float("nan"),
         "mapped_occupied_cells": int(pred.sum()),
         "true_occupied_known_cells": int(actual.sum()),
+        "true_occupied_mapped_free": (
+            int(missed_free.sum()) / int(on_grid.sum()) if on_grid.any() else float("nan")
+        ),
         "tolerance_cells": tol_cells,
     }

@@ -59,6 +59,8 @@ class MapConfig:
         min_range_m: ignore returns closer than this (the robot's own body).
         azimuth_bins: angular bins of the 2-D beam traversal.
         free_margin_m: beams are free only this far short of the first obstacle.
+        beam_pass_height_m: a beam clears a cell only where it runs at most this high
+            above the ground there (null: at any height, the 2-D traversal).
         min_hits: scans that must see an obstacle in a cell.
         occupied_ratio: hits / (hits + passes) needed to mark a cell occupied.
         align_range_m: each scan's near ground returns (within this range) fit a
@@ -82,10 +84,11 @@ class MapConfig:
     ground_tolerance_m: float = 0.1
     ground_cell_m: float = 1.0
     ground_window_m: float = 5.0
-    max_range_m: float = 30.0
+    max_range_m: float = 20.0
     min_range_m: float = 1.0
     azimuth_bins: int = 1440
     free_margin_m: float = 0.15
+    beam_pass_height_m: float | None = 0.3
     min_hits: int = 2
     occupied_ratio: float = 0.25
     align_range_m: float = 12.0
@@ -107,6 +110,7 @@ class MapConfig:
             min_range_m=self.min_range_m,
             azimuth_bins=self.azimuth_bins,
             free_margin_m=self.free_margin_m,
+            beam_pass_height_m=self.beam_pass_height_m,
             min_hits=self.min_hits,
             occupied_ratio=self.occupied_ratio,
             align_range_m=self.align_range_m,

@@ -6,7 +6,10 @@ ground and accumulates per-cell evidence:
 
 - ``hits``: scans with an obstacle point (height band) in the cell;
 - ``passes``: scans whose beams crossed the cell before reaching the first
-  obstacle (a vectorized 2-D polar ray traversal, see :meth:`add_scan`);
+  obstacle (a vectorized polar ray traversal, see :meth:`add_scan`). With
+  ``beam_pass_height_m`` set, a beam counts only where it runs at most that high
+  above the ground: a beam that passes over a low rock is no evidence that the
+  rock's cells are clear;
 - ``ground``: scans with a ground point in the cell.
 
 A cell is occupied when hits are frequent enough against passes, free when
@@ -42,6 +45,7 @@ class EvidenceConfig:
     align_range_m: float
     align_tolerance_m: float
     align_min_points: int
+    beam_pass_height_m: float | None = None
 
 
 def grid_extent(
@@ -69,6 +73,12 @@ class OccupancyEvidence:
         self._gmin = np.full(self._gshape, np.inf, dtype=np.float64)
         self._ground_z: np.ndarray | None = None
         self._build_polar_window()
+        # range bins of the height-aware traversal (finer than a cell)
+        self._range_step = cfg.resolution_m / 2
+        self._n_range = int(np.ceil(cfg.max_range_m / self._range_step)) + 2
+        self._win_ridx = np.minimum(
+            np.floor(self._win_range / self._range_step).astype(np.int32), self._n_range - 1
+        )
 
     # -- geometry helpers -------------------------------------------------
 
@@ -159,7 +169,7 @@ class OccupancyEvidence:
         cfg = self.cfg
         ok, r = self._in_range(sensor, pts)
         p, r = pts[ok], r[ok]
-        h = self._height_above_ground(sensor, p, r)
+        h, sensor_h = self._height_above_ground(sensor, p, r)
         obstacle = (h >= cfg.obstacle_z_min_m) & (h <= cfg.obstacle_z_max_m)
         ground = np.abs(h) <= cfg.ground_tolerance_m
 
@@ -183,11 +193,67 @@ class OccupancyEvidence:
         free_r = np.minimum(first_obstacle - cfg.free_margin_m, seen)
         # a bin between two beams' azimuths gets the shorter of its neighbours' ranges
         empty = seen == 0
-        free_r[empty] = np.minimum(np.roll(free_r, 1), np.roll(free_r, -1))[empty]
-        self._add_passes(sensor, free_r.astype(np.float32))
+        if cfg.beam_pass_height_m is None:
+            free_r[empty] = np.minimum(np.roll(free_r, 1), np.roll(free_r, -1))[empty]
+            self._add_passes(sensor, free_r.astype(np.float32))
+            return
+        self._add_low_passes(sensor, b, r, h, sensor_h, first_obstacle, empty)
 
-    def _height_above_ground(self, sensor: np.ndarray, p: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Height of each point above the ground surface, after aligning the scan to it.
+    def _add_low_passes(
+        self,
+        sensor: np.ndarray,
+        b: np.ndarray,
+        r: np.ndarray,
+        h: np.ndarray,
+        sensor_h: float,
+        first_obstacle: np.ndarray,
+        empty: np.ndarray,
+    ) -> None:
+        """Beam passes where each beam runs low enough to have hit an obstacle.
+
+        Along a beam the height above the ground goes linearly from the sensor's
+        (``sensor_h``) to its return's (``h``); the beam clears the ranges where that
+        height is at most ``beam_pass_height_m``, up to its return and short of the
+        bin's first obstacle. With the sensor above that height, a beam whose return
+        lies above it too (upward beams, obstacle faces) clears nothing. Each bin's
+        cleared ranges are a union of intervals, kept as a (bins, range steps) table.
+        """
+        cfg = self.cfg
+        lim = float(cfg.beam_pass_height_m)  # type: ignore[arg-type]
+        # where the line from (0, sensor_h) to (r, h) crosses height lim
+        cross = r * (sensor_h - lim) / np.where(sensor_h == h, np.inf, sensor_h - h)
+        # a return off the ground (an obstacle's foot below the band too) stops its beam
+        # the margin short of it; a ground return's beam is clear up to it
+        reach = np.where(np.abs(h) > cfg.ground_tolerance_m, r - cfg.free_margin_m, r)
+        if sensor_h > lim:  # descending beams: low from the crossing to the return
+            use = h <= lim
+            start, stop = cross[use], reach[use]
+        else:  # low from the sensor, to the return or to where a rising beam crosses
+            use = np.ones(r.shape, dtype=bool)
+            start = np.zeros(int(use.sum()))
+            stop = np.where(h > lim, cross, reach)
+        bl = b[use]
+        end = np.minimum(stop, first_obstacle[bl] - cfg.free_margin_m)
+        step = self._range_step
+        k0 = np.ceil(start / step).astype(np.int64)
+        k1 = np.minimum(np.floor(end / step).astype(np.int64) + 1, self._n_range - 1)
+        keep = k1 > k0
+        nb, nr = cfg.azimuth_bins, self._n_range
+        diff = np.zeros(nb * nr, dtype=np.int32)
+        np.add.at(diff, bl[keep] * nr + k0[keep], 1)
+        np.add.at(diff, bl[keep] * nr + k1[keep], -1)
+        table = np.cumsum(diff.reshape(nb, nr), axis=1) > 0
+        # a bin between two beams' azimuths is clear where both neighbours are
+        table[empty] = (np.roll(table, 1, axis=0) & np.roll(table, -1, axis=0))[empty]
+        y0, y1, x0, x1, sl = self._window(sensor)
+        if y0 >= y1:
+            return
+        self.passes[y0:y1, x0:x1] += table[self._win_bin[sl], self._win_ridx[sl]]
+
+    def _height_above_ground(
+        self, sensor: np.ndarray, p: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, float]:
+        """Heights above the ground surface of each point and of the sensor, aligned.
 
         The surface mixes every visit of a place; a scan whose registered height or
         tilt is off by a few centimetres would lift its ground returns into the
@@ -196,27 +262,36 @@ class OccupancyEvidence:
         """
         cfg = self.cfg
         h: np.ndarray = p[:, 2] - self.ground_height(p[:, :2])
+        sensor_h = float(sensor[2] - self.ground_height(sensor[None, :2])[0])
         near = r <= cfg.align_range_m
         if near.sum() < cfg.align_min_points:
-            return h
+            return h, sensor_h
         cand = near & (np.abs(h - np.median(h[near])) <= cfg.align_tolerance_m)
         if cand.sum() < cfg.align_min_points:
-            return h
+            return h, sensor_h
         d = p[cand, :2] - sensor[:2]
         a = np.column_stack([d, np.ones(d.shape[0])])
         coef, *_ = np.linalg.lstsq(a, h[cand], rcond=None)
         dd = p[:, :2] - sensor[:2]
-        return np.asarray(h - (dd @ coef[:2] + coef[2]))
+        return np.asarray(h - (dd @ coef[:2] + coef[2])), sensor_h - float(coef[2])
 
-    def _add_passes(self, sensor: np.ndarray, free_r: np.ndarray) -> None:
+    def _window(self, sensor: np.ndarray) -> tuple[int, int, int, int, tuple[slice, slice]]:
+        """Grid rows/cols (y0, y1, x0, x1) of the polar window around the sensor, and
+        the matching slice of the window (y0 >= y1 when the sensor is off the grid)."""
         res = self.cfg.resolution_m
         cy, cx = np.floor((sensor[1::-1] - self.origin[::-1]) / res).astype(np.int64)
         w = self._win
         y0, y1 = max(cy - w, 0), min(cy + w + 1, self.shape[0])
         x0, x1 = max(cx - w, 0), min(cx + w + 1, self.shape[1])
-        if y0 >= y1 or x0 >= x1:
-            return
+        if x0 >= x1:
+            y1 = y0
         sl = (slice(y0 - (cy - w), y1 - (cy - w)), slice(x0 - (cx - w), x1 - (cx - w)))
+        return int(y0), int(y1), int(x0), int(x1), sl
+
+    def _add_passes(self, sensor: np.ndarray, free_r: np.ndarray) -> None:
+        y0, y1, x0, x1, sl = self._window(sensor)
+        if y0 >= y1:
+            return
         free = self._win_range[sl] < free_r[self._win_bin[sl]]
         self.passes[y0:y1, x0:x1] += free
 
