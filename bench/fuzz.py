@@ -39,6 +39,7 @@ import shutil
 import sys
 import time
 import traceback
+import warnings
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
@@ -181,6 +182,9 @@ def _child(log: str, out: str, conn: Any) -> None:
     from pipeline.io.extract import ExtractConfig, extract_bag
     from schemas import SchemaVersionError
 
+    # a numpy RuntimeWarning is a line on the user's stderr beside (or instead of) the
+    # one-line error: it counts as a failure here, with its traceback
+    warnings.simplefilter("error", RuntimeWarning)
     start = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     try:
         extract_bag(Path(log), Path(out), ExtractConfig(), force=True)
