@@ -140,7 +140,14 @@ def render_figures(reports: Path) -> str:
                 (
                     f"occupancy vs the true layout, {bag}",
                     f"precision {_num(truth.get('precision'), 2)}, recall "
-                    f"{_num(truth.get('recall'), 2)} (registered poses)",
+                    f"{_num(truth.get('recall'), 2)}"
+                    + (
+                        f", true obstacle cells mapped free "
+                        f"{_num(truth['true_occupied_mapped_free'], 2)}"
+                        if truth.get("true_occupied_mapped_free") is not None
+                        else ""
+                    )
+                    + " (registered poses)",
                 )
             )
     label = load_json_or_empty(reports / "pipeline" / "label.json")
