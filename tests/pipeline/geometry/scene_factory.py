@@ -346,3 +346,24 @@ def write_truth_layout(
         resolution=np.float64(resolution),
     )
     return path
+
+
+def occupancy_from_scans(
+    cfg: Any, scans: list[tuple[np.ndarray, np.ndarray]], xy: np.ndarray
+) -> tuple[Any, Any]:
+    """(OccupancyMap, OccupancyEvidence) of ``scans`` ((sensor, odom points) pairs) on a grid
+    covering ``xy`` (N, 2), with the map's two passes (ground, then evidence); ``cfg`` is a
+    :class:`~pipeline.grids.mapping.MapConfig`."""
+    from pipeline.grids.occupancy import OccupancyEvidence, grid_extent, inflate
+    from pipeline.grids.occupancy_map import OccupancyMap
+
+    origin, shape = grid_extent(xy, cfg.max_range_m + cfg.pad_m, cfg.resolution_m)
+    ev = OccupancyEvidence(cfg.evidence_config(), origin, shape)
+    for sensor, pts in scans:
+        ev.add_ground_candidates(sensor, pts)
+    ev.finish_ground()
+    for sensor, pts in scans:
+        ev.add_scan(sensor, pts)
+    grid = ev.classify()
+    lethal, cost = inflate(grid, cfg.resolution_m, cfg.inflation_m, 1.0, 0.5, cfg.unknown_is_lethal)
+    return OccupancyMap(grid, lethal, cost, origin, cfg.resolution_m, cfg.inflation_m), ev

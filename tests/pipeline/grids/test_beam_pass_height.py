@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scene_factory import Box, lidar_extrinsic, planar_pose, ray_cast
+from scene_factory import Box, lidar_extrinsic, occupancy_from_scans, planar_pose, ray_cast
 
 from pipeline.geometry.transforms import transform_points
 from pipeline.grids.evaluate import precision_recall
 from pipeline.grids.mapping import MapConfig
-from pipeline.grids.occupancy import OccupancyEvidence, grid_extent, inflate
 from pipeline.grids.occupancy_map import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+
+if TYPE_CHECKING:
+    from pipeline.grids.occupancy import OccupancyEvidence
 
 # 0.25 m tall, 8.15-8.45 m ahead: from these poses the -5 deg ring meets the ground
 # just short of it and the -3 deg ring runs over its top (0.26-0.28 m there), so no
@@ -23,22 +26,13 @@ BASE = MapConfig(max_range_m=15.0, min_hits=1, beam_pass_height_m=None)
 
 def _build(cfg: MapConfig) -> tuple[OccupancyMap, OccupancyEvidence]:
     ext = lidar_extrinsic()
-    xy = np.array([p[:2] for p in POSES])
-    origin, shape = grid_extent(xy, cfg.max_range_m + cfg.pad_m, cfg.resolution_m)
-    ev = OccupancyEvidence(cfg.evidence_config(), origin, shape)
     scans = []
     for x, y, yaw in POSES:
         t = planar_pose(x, y, yaw) @ ext
         pts = ray_cast(t, [ROCK], n_azimuth=1800, max_range=cfg.max_range_m, noise_m=0.0)
         scans.append((t[:3, 3], transform_points(t, pts)))
-    for sensor, pts in scans:
-        ev.add_ground_candidates(sensor, pts)
-    ev.finish_ground()
-    for sensor, pts in scans:
-        ev.add_scan(sensor, pts)
-    grid = ev.classify()
-    lethal, cost = inflate(grid, cfg.resolution_m, cfg.inflation_m, 1.0, 0.5, True)
-    return OccupancyMap(grid, lethal, cost, origin, cfg.resolution_m, cfg.inflation_m), ev
+    m, ev = occupancy_from_scans(cfg, scans, np.array([p[:2] for p in POSES]))
+    return m, ev
 
 
 def _cell(m: OccupancyMap, x: float, y: float) -> tuple[int, int]:
@@ -79,16 +73,9 @@ def test_height_aware_passes_leave_the_rock_unknown_and_the_ground_free() -> Non
 def test_a_beam_that_hits_an_obstacle_face_clears_nothing_beyond_it() -> None:
     # the same rock 0.6 m tall is hit by the -3 deg ring: the cells behind stay unknown
     tall = Box((8.15, -0.3, 0.0), (8.45, 0.3, 0.6))
-    ext = lidar_extrinsic()
     cfg = dataclasses.replace(BASE, beam_pass_height_m=0.2)
-    origin, shape = grid_extent(np.zeros((1, 2)), cfg.max_range_m + cfg.pad_m, cfg.resolution_m)
-    ev = OccupancyEvidence(cfg.evidence_config(), origin, shape)
-    t = planar_pose(0.0, 0.0, 0.0) @ ext
+    t = planar_pose(0.0, 0.0, 0.0) @ lidar_extrinsic()
     pts = transform_points(t, ray_cast(t, [tall], n_azimuth=1800, max_range=15.0, noise_m=0.0))
-    ev.add_ground_candidates(t[:3, 3], pts)
-    ev.finish_ground()
-    ev.add_scan(t[:3, 3], pts)
-    m = OccupancyMap(ev.classify(), *inflate(ev.classify(), 0.1, 0.4, 1.0, 0.5, True),
-                     origin, 0.1, 0.4)  # fmt: skip
+    m, ev = occupancy_from_scans(cfg, [(t[:3, 3], pts)], np.zeros((1, 2)))
     assert m.grid[_cell(m, 8.2, 0.0)] == OCCUPIED
     assert ev.passes[_cell(m, 9.5, 0.0)] == 0

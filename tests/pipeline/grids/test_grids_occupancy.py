@@ -5,13 +5,20 @@ import functools
 import numpy as np
 import pytest
 import yaml
-from scene_factory import Box, lidar_extrinsic, planar_pose, ray_cast, truth_layout
+from scene_factory import (
+    Box,
+    lidar_extrinsic,
+    occupancy_from_scans,
+    planar_pose,
+    ray_cast,
+    truth_layout,
+)
 
 from pipeline.geometry.transforms import transform_points
 from pipeline.grids.evaluate import precision_recall
 from pipeline.grids.export import read_pgm, write_map_server
 from pipeline.grids.mapping import MapConfig, crop_to_known
-from pipeline.grids.occupancy import OccupancyEvidence, grid_extent, inflate
+from pipeline.grids.occupancy import inflate
 from pipeline.grids.occupancy_map import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 WALL = Box((6.0, -4.0, 0.0), (6.3, 4.0, 2.0))
@@ -24,9 +31,6 @@ def _build(
 ) -> OccupancyMap:
     cfg = cfg or MapConfig(max_range_m=15.0)
     ext = lidar_extrinsic()
-    xy = np.array([p[:2] for p in POSES])
-    origin, shape = grid_extent(xy, cfg.max_range_m + cfg.pad_m, cfg.resolution_m)
-    ev = OccupancyEvidence(cfg.evidence_config(), origin, shape)
     scans = []
     for x, y, yaw in POSES:
         z = slope[0] * x + slope[1] * y
@@ -35,14 +39,8 @@ def _build(
             t, boxes, n_azimuth=900, max_range=cfg.max_range_m, ground_slope=slope, noise_m=0.01
         )
         scans.append((t[:3, 3], transform_points(t, pts)))
-    for sensor, pts in scans:
-        ev.add_ground_candidates(sensor, pts)
-    ev.finish_ground()
-    for sensor, pts in scans:
-        ev.add_scan(sensor, pts)
-    grid = ev.classify()
-    lethal, cost = inflate(grid, cfg.resolution_m, cfg.inflation_m, 1.0, 0.5, cfg.unknown_is_lethal)
-    return OccupancyMap(grid, lethal, cost, origin, cfg.resolution_m, cfg.inflation_m)
+    m, _ = occupancy_from_scans(cfg, scans, np.array([p[:2] for p in POSES]))
+    return m
 
 
 @functools.cache
