@@ -7,6 +7,10 @@ range and mean of each figure, and writes them as JSON (``--json``).
 
     python bench/seeds.py dataset --seeds 0 1 2 --out runs_seeds
 
+``--eval-shards`` scores the runs on another dataset instead (a validation set from
+held-out drives, ``bench/val_dataset.sh``), so that settings are compared away from the
+test split; its figures go into ``eval_<split>_<--eval-name>/``.
+
 The DAG's own row is seed ``train.seed`` (0); the others are outside ``dvc repro``.
 """
 
@@ -38,6 +42,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--model", default="drift")
     ap.add_argument("--split", default="test")
+    ap.add_argument("--eval-shards", type=Path, default=None, help="score on this dataset")
+    ap.add_argument("--eval-name", default="val", help="suffix of its eval folders")
     ap.add_argument("--params", type=Path, default=ROOT / "params.yaml")
     ap.add_argument("--out", type=Path, default=ROOT / "runs_seeds")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "out" / "seeds.json")
@@ -57,11 +63,13 @@ def main() -> None:
         row: dict[str, Any] = {"seed": seed}
         for shuffled in (False, True):
             flag = ["--shuffle-scenes"] if shuffled else []
-            sub = f"eval_{args.split}{'_shuffled' if shuffled else ''}"
+            tag = f"_{args.eval_name}" if args.eval_shards else ""
+            sub = f"eval_{args.split}{tag}{'_shuffled' if shuffled else ''}"
             metrics = run / sub / "metrics.json"
             if not metrics.is_file():
-                _run(["drift", "eval", str(run), str(args.shards), "--split", args.split,
-                      "--params", str(ppath), *flag])  # fmt: skip
+                _run(["drift", "eval", str(run), str(args.eval_shards or args.shards),
+                      "--split", args.split, "--out", str(metrics), "--params", str(ppath),
+                      *flag])  # fmt: skip
             got = json.loads(metrics.read_text())
             key = "shuffled" if shuffled else "plain"
             row[key] = {k: got.get(k) for k in FIGURES}
@@ -70,7 +78,12 @@ def main() -> None:
         )
         rows.append(row)
         print(json.dumps(row))
-    summary: dict[str, Any] = {"model": args.model, "split": args.split, "seeds": rows}
+    summary: dict[str, Any] = {
+        "model": args.model,
+        "split": args.split,
+        "scored_on": str(args.eval_shards or args.shards),
+        "seeds": rows,
+    }
     for key in FIGURES:
         vals = [r["plain"][key] for r in rows if r["plain"][key] is not None]
         if vals:
