@@ -1,15 +1,22 @@
-"""ROS2 bag folders (metadata.yaml + sqlite3 or mcap storage, split over several files)."""
+"""ROS2 bag folders (metadata.yaml + sqlite3 or mcap storage, split over several files).
+
+A bag that rosbags cannot open (a storage file cut short, a recorder killed) is read file
+by file instead: mcap storage streamed record by record (:mod:`.mcap_file`), sqlite3
+storage row by row (:mod:`.sqlite_scan`). Either way the readable prefix is extracted and
+the loss is recorded in the reader's warnings (the manifest's ``warnings``)."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import yaml
 from rosbags.interfaces import ConnectionExtRosbag2, MessageDefinitionFormat
 from rosbags.rosbag2 import Reader, ReaderError
 
 from pipeline.errors import BagFormatError
 from pipeline.io.readers.base import BagFormat, BagReader, RawMessage, Topic
 from pipeline.io.readers.mcap_file import McapFileReader
+from pipeline.io.readers.sqlite_scan import SqliteScan, SqliteScanError
 from pipeline.io.readers.types import IDL, KNOWN_ENCODINGS, MSG
 
 if TYPE_CHECKING:
@@ -49,11 +56,12 @@ class Rosbag2Reader(BagReader):
     def __init__(self, path: Path, types: TypeRegistry) -> None:
         super().__init__(path, types)
         self._mcaps: list[McapFileReader] = []
+        self._sqlites: list[SqliteScan] = []
         try:
             self._reader = Reader(path)
             self._reader.open()
         except Exception as err:  # yaml, sqlite3, mcap and rosbags errors all mean "unreadable"
-            self._open_mcaps(err)
+            self._open_files(err)
             return
         topics: dict[str, Topic] = {}
         for conn in self._reader.connections:
@@ -69,6 +77,63 @@ class Rosbag2Reader(BagReader):
             count = conn.msgcount + (prev.msgcount if prev else 0)
             topics[conn.topic] = Topic(conn.topic, conn.msgtype, count, enc)
         self._topics = topics
+
+    def _open_files(self, err: BaseException) -> None:
+        """rosbags cannot read the bag: read its storage files one by one instead."""
+        if self._storage_files(".db3"):
+            self._open_sqlites(err)
+        else:
+            self._open_mcaps(err)
+
+    def _storage_files(self, suffix: str) -> list[Path]:
+        if self.path.is_file():
+            return [self.path] if self.path.suffix == suffix else []
+        return sorted(p for p in self.path.iterdir() if p.suffix == suffix)
+
+    def _open_sqlites(self, err: BaseException) -> None:
+        """Each sqlite3 storage file's readable rows (:mod:`.sqlite_scan`), in file order."""
+        if _compressed(self.path):  # message- or file-compressed rows are not read here
+            raise _format_error(self.path, err) from err
+        lost: list[str] = []
+        for f in self._storage_files(".db3"):
+            try:
+                scan = SqliteScan.open(f)
+            except SqliteScanError as scan_err:
+                lost.append(f"{f.name} ({scan_err})")
+                continue
+            scan.count()
+            self._sqlites.append(scan)
+        if not any(s.rows for s in self._sqlites):
+            raise _format_error(self.path, err) from err
+        topics: dict[str, Topic] = {}
+        for scan in self._sqlites:
+            for msgtype, fmt, text in scan.definitions:
+                self.types.add(msgtype, IDL if fmt == "idl" else MSG, text)
+            for t in scan.topics.values():
+                if t.encoding not in KNOWN_ENCODINGS:
+                    raise _format_error(
+                        self.path, ReaderError(f"Serialization format {t.encoding!r}")
+                    )
+                prev = topics.get(t.name)
+                count = scan.counts.get(t.name, 0) + (prev.msgcount if prev else 0)
+                topics[t.name] = Topic(t.name, t.msgtype, count, t.encoding)
+        self._topics = topics
+        damaged = [
+            f"{s.path.name}: {s.rows} messages readable"
+            + (f", then '{s.error}'" if s.error else "")
+            + (" (the file is shorter than its header says)" if s.truncated else "")
+            for s in self._sqlites
+            if s.truncated or s.error
+        ]
+        note = (
+            f"rosbags cannot open the ROS2 bag ({str(err) or type(err).__name__}): its sqlite3 "
+            "storage was read row by row"
+        )
+        damaged += [f"{x} unreadable" for x in lost]
+        if damaged:
+            note += f"; {'; '.join(damaged)}; the storage is truncated or corrupt; extracted the "
+            note += "readable prefix"
+        self.warnings.append(note)
 
     def _open_mcaps(self, err: BaseException) -> None:
         """rosbags cannot open the bag: mcap storage files are streamed one by one instead,
@@ -115,6 +180,12 @@ class Rosbag2Reader(BagReader):
         return [self.path / METADATA, *files]
 
     def messages(self, topics: Collection[str] | None = None) -> Generator[RawMessage, None, None]:
+        if self._sqlites:
+            wanted = None if topics is None else set(topics)
+            for scan in self._sqlites:
+                for name, stamp, data in scan.messages(wanted):
+                    yield RawMessage(name, stamp, data)
+            return
         if self._mcaps:
             for m in self._mcaps:
                 yield from m.messages(topics)
@@ -129,7 +200,7 @@ class Rosbag2Reader(BagReader):
             if n:
                 raise _format_error(self.path, err) from err
             # rosbags reads an mcap file's summary first, and a cut file has none
-            self._open_mcaps(err)
+            self._open_files(err)
             yield from self.messages(topics)
 
     def _messages(self, topics: Collection[str] | None) -> Generator[RawMessage, None, None]:
@@ -150,5 +221,15 @@ class Rosbag2Reader(BagReader):
                     yield RawMessage(conn.topic, stamp, data)
 
     def close(self) -> None:
-        if not self._mcaps:
+        if not self._mcaps and not self._sqlites:
             self._reader.close()
+
+
+def _compressed(path: Path) -> bool:
+    """Whether metadata.yaml says the storage is compressed (unreadable: assume not)."""
+    meta = path / METADATA
+    try:
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        return bool(info.get("compression_format")) and bool(info.get("compression_mode"))
+    except Exception:  # no, or a damaged, metadata.yaml: the rows say what they hold
+        return False

@@ -266,41 +266,53 @@ def test_truncated_mcap_extracts_prefix(tmp_path: Path) -> None:
         extract_bag(inside, tmp_path / "out2", ExtractConfig())
 
 
-@pytest.mark.parametrize("kind", ["ros1", "ros1-lz4", "ros2-mcap"])
-def test_truncated_bags_extract_their_readable_prefix(kind: str, tmp_path: Path) -> None:
-    """A ROS1 bag (plain or lz4 chunks) or a ROS2 bag with mcap storage, cut at 70 %:
-    the scans before the cut are extracted, and the manifest says what was lost."""
+@pytest.mark.parametrize("frac", [0.4, 0.7, 0.95])
+@pytest.mark.parametrize("kind", ["ros1", "ros1-lz4", "ros2-mcap", "ros2-sqlite3"])
+def test_truncated_bags_extract_their_readable_prefix(
+    kind: str, frac: float, tmp_path: Path
+) -> None:
+    """A ROS1 bag (plain or lz4 chunks) or a ROS2 bag with mcap or sqlite3 storage, cut at
+    40, 70 and 95 %: the scans before the cut are extracted, every one of them point for
+    point, and the manifest says what was lost."""
     drive = Drive(n_scans=400, points=150, n_odom=400)
     if kind.startswith("ros1"):
         src = write_ros1(tmp_path / "full.bag", drive, "lz4" if kind == "ros1-lz4" else None)
         cut = tmp_path / "cut.bag"
-        cut.write_bytes(src.read_bytes()[: int(src.stat().st_size * 0.7)])
+        cut.write_bytes(src.read_bytes()[: int(src.stat().st_size * frac)])
     else:
-        src = write_ros2(tmp_path / "full", drive, "mcap")
+        src = write_ros2(tmp_path / "full", drive, kind.removeprefix("ros2-"))
         cut = tmp_path / "cut"
         shutil.copytree(src, cut)
-        storage = next(p for p in cut.iterdir() if p.suffix == ".mcap")
-        storage.write_bytes(storage.read_bytes()[: int(storage.stat().st_size * 0.7)])
+        storage = next(p for p in cut.iterdir() if p.suffix in (".mcap", ".db3"))
+        storage.write_bytes(storage.read_bytes()[: int(storage.stat().st_size * frac)])
+    if kind == "ros2-mcap" and frac < 0.44:
+        # this bag's mcap storage is 3 chunks of about 1 MB, and a chunk is read whole: a cut
+        # inside the first one leaves no message (a real recorder's chunks are smaller)
+        with pytest.raises(BagFormatError, match=r"cut: cannot read the ROS2 bag"):
+            extract_bag(cut, tmp_path / "out", ExtractConfig())
+        return
     res = extract_bag(cut, tmp_path / "out", ExtractConfig())
     scans = res.manifest["extracted"]["scans"]
-    assert 0.3 * drive.n_scans < scans < drive.n_scans
+    assert (frac - 0.4) * drive.n_scans < scans < drive.n_scans
     assert any("readable prefix" in w for w in res.manifest["warnings"])
-    # the scans that came out are the whole bag's first ones, point for point
-    folder = ExtractFolder(res.out_dir)
-    for scan in folder.iter_scans():
+    # the scans that came out are the whole bag's first ones, point for point (the one a
+    # cut falls inside must not come out with a zeroed tail)
+    seen = []
+    for scan in ExtractFolder(res.out_dir).iter_scans():
         want = cloud_points(scan.index, drive)[drive.n_nan :]
         np.testing.assert_array_equal(scan.xyz[:, 0], want["x"])
         np.testing.assert_array_equal(scan.xyz[:, 2], want["z"])
-        if scan.index >= 3:
-            break
+        seen.append(scan.index)
+    assert seen == list(range(scans))
 
 
-def test_truncated_ros2_sqlite3_bag_names_the_recovery(tmp_path: Path) -> None:
+def test_ros2_sqlite3_bag_cut_inside_its_first_pages_names_the_recovery(tmp_path: Path) -> None:
+    """Cut before any message row, nothing is readable: a format error, with the fix."""
     src = write_ros2(tmp_path / "full", Drive(n_scans=40), "sqlite3")
     cut = tmp_path / "cut"
     shutil.copytree(src, cut)
     db = next(p for p in cut.iterdir() if p.suffix == ".db3")
-    db.write_bytes(db.read_bytes()[: db.stat().st_size // 2])
+    db.write_bytes(db.read_bytes()[:200])
     with pytest.raises(BagFormatError, match=r"cut: cannot read the ROS2 bag.*\.recover"):
         extract_bag(cut, tmp_path / "out", ExtractConfig())
 

@@ -71,6 +71,18 @@ def test_damaged_rosbag2_metadata(tmp_path: Path) -> None:
     meta = bag / "metadata.yaml"
     meta.chmod(0o644)
     meta.write_text("rosbag2_bagfile_information: {version: 5}\n")
+    # rosbags cannot open it; the intact sqlite3 storage is read row by row instead
+    with open_bag(REAL / "rosbag2-tests" / "talker_sqlite3") as whole:
+        want = {t.name: t.msgcount for t in whole.topics.values()}
+        first = [(m.topic, m.log_time_ns, bytes(m.data)) for m in whole.messages()]
+    with open_bag(bag) as r:
+        assert {t.name: t.msgcount for t in r.topics.values()} == want
+        got = [(m.topic, m.log_time_ns, bytes(m.data)) for m in r.messages()]
+        assert sorted(got) == sorted(first)
+        assert any("read row by row" in w for w in r.warnings)
+        assert not any("readable prefix" in w for w in r.warnings)  # nothing was lost
+    for db in bag.glob("*.db3"):
+        db.write_bytes(b"")
     with pytest.raises(BagFormatError, match=r"talker: cannot read the ROS2 bag"):
         open_bag(bag)
 
