@@ -17,30 +17,40 @@ STRUCT = {1: "b", 2: "B", 3: "h", 4: "H", 5: "i", 6: "I", 7: "f", 8: "d"}
 NAMES = ("x", "y", "z", "intensity", "ring", "t")
 
 
+#: a per-point time far past ABSOLUTE_TIME_S: an epoch stamp, in seconds
+EPOCH_S = 1_700_000_000
+
+
 @st.composite
 def clouds(draw: st.DrawFn) -> dict[str, object]:
-    """A random cloud: field order, datatypes, gaps, padding, byte order, rows."""
+    """A random cloud: field order, datatypes (integer xyz too), element counts above 1,
+    gaps, padding, byte order, rows (none too), and per-point times relative or absolute."""
     names = list(NAMES[:3]) + [n for n in NAMES[3:] if draw(st.booleans())]
+    if draw(st.booleans()):
+        names.append("rgb")  # a field the decoder does not read, here with count 1-3
     names = draw(st.permutations(names))
     fields, offset = [], 0
     for name in names:
         if name in ("x", "y", "z"):
-            dtype = draw(st.sampled_from([7, 8]))
+            dtype = draw(st.sampled_from(list(DATATYPES)))
         elif name == "ring":
             dtype = draw(st.sampled_from([2, 4, 6]))
         elif name == "t":
             dtype = draw(st.sampled_from([6, 7, 8]))
         else:
             dtype = draw(st.sampled_from(list(DATATYPES)))
+        # the decoder reads the first element of a field with count > 1
+        count = 1 if name in ("x", "y", "z") else draw(st.integers(1, 3))
         offset += draw(st.integers(0, 3))  # unaligned gaps are legal
-        fields.append(FieldSpec(name, offset, dtype))
-        offset += int(DATATYPES[dtype][1])
+        fields.append(FieldSpec(name, offset, dtype, count))
+        offset += int(DATATYPES[dtype][1]) * count
     point_step = offset + draw(st.integers(0, 9))
     width = draw(st.integers(0, 12))
-    height = draw(st.integers(1, 3))
+    height = draw(st.integers(0, 3))
     row_pad = draw(st.integers(0, 7)) if height > 1 else 0
     big = draw(st.booleans())
     seed = draw(st.integers(0, 2**16))
+    t_dtype = next((f.datatype for f in fields if f.name == "t"), None)
     return {
         "fields": fields,
         "point_step": point_step,
@@ -50,14 +60,21 @@ def clouds(draw: st.DrawFn) -> dict[str, object]:
         "big": big,
         "seed": seed,
         "nan_frac": draw(st.sampled_from([0.0, 0.3])),
+        # float64 times may be absolute (the header stamp is then subtracted)
+        "absolute_t": t_dtype == 8 and draw(st.booleans()),
+        "stamp_ns": EPOCH_S * 1_000_000_000 + draw(st.integers(0, 10**9 - 1)),
     }
 
 
-def _value(rng: np.random.Generator, dtype: int, name: str, nan: bool) -> float | int:
+def _value(
+    rng: np.random.Generator, dtype: int, name: str, nan: bool, absolute_t: bool = False
+) -> float | int:
     kind = DATATYPES[dtype]
     if kind[0] == "f":
         if nan and name in ("x", "y", "z"):
             return float(rng.choice([np.nan, np.inf, -np.inf]))
+        if absolute_t and name == "t":
+            return EPOCH_S + float(rng.uniform(0.0, 2.0))
         return float(np.float32(rng.uniform(-50, 50)))
     info = np.iinfo(np.dtype(kind))
     return int(rng.integers(max(info.min, -1000), min(info.max, 60000) + 1))
@@ -76,7 +93,7 @@ def _build(c: dict[str, object]) -> tuple[bytes, list[dict[str, float | int]]]:
             nan = rng.random() < float(c["nan_frac"])  # type: ignore[arg-type]
             p = {}
             for f in fields:
-                v = _value(rng, f.datatype, f.name, nan)
+                v = _value(rng, f.datatype, f.name, nan, bool(c["absolute_t"]))
                 struct.pack_into(
                     order + STRUCT[f.datatype], buf, r * row_step + i * step + f.offset, v
                 )
@@ -99,6 +116,7 @@ def test_decode_matches_reference(c: dict[str, object]) -> None:
         point_step=int(c["point_step"]),  # type: ignore[call-overload]
         row_step=int(c["row_step"]),  # type: ignore[call-overload]
         is_bigendian=bool(c["big"]),
+        stamp_ns=int(c["stamp_ns"]),  # type: ignore[call-overload]
     )
     kept = [
         p
@@ -127,6 +145,17 @@ def test_decode_matches_reference(c: dict[str, object]) -> None:
         assert cloud.ring is None
     if "t" in names:
         assert cloud.t_offset is not None and cloud.t_offset.shape == (len(kept),)
+        t_float = DATATYPES[next(f.datatype for f in c["fields"] if f.name == "t")][0] == "f"  # type: ignore[attr-defined]
+        stamp_s = int(c["stamp_ns"]) / 1e9  # type: ignore[call-overload]
+        # the rule: float times are seconds, integer times nanoseconds; absolute ones
+        # (here float64 epoch seconds) lose the header stamp
+        want = [
+            (p["t"] - stamp_s if c["absolute_t"] else p["t"]) if t_float else p["t"] / 1e9
+            for p in kept
+        ]
+        np.testing.assert_allclose(cloud.t_offset, np.array(want, np.float64), rtol=0, atol=1e-5)
+        if c["absolute_t"] and kept:
+            assert float(np.abs(cloud.t_offset).max()) < 3.0
     else:
         assert cloud.t_offset is None
 
