@@ -90,3 +90,51 @@ def test_missing_params_file_is_a_clean_error(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["simulate", "--params", str(tmp_path / "nope.yaml")])
     assert result.exit_code == ExitCode.NOT_FOUND
     assert "params file not found" in result.stderr
+
+
+def test_a_simulate_killed_while_writing_its_bag_reruns_to_the_same_bytes(
+    tmp_path: Path,
+) -> None:
+    """kill -9 while the bag is being written leaves its staging folder; the plain re-run
+    sweeps it (the folder carries the dead writer's pid) and writes the same files as an
+    uninterrupted run."""
+    import hashlib
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path as _Path
+
+    def digests(root: Path) -> dict[str, str]:
+        return {
+            str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))
+            if p.is_file()
+        }
+
+    base = ["--worlds", "1", "--duration-s", "6", "--formats", "mcap", "--seed", "3"]
+    ref = tmp_path / "ref"
+    assert CliRunner().invoke(app, ["simulate", "--out", str(ref), *base]).exit_code == 0
+    out = tmp_path / "killed"
+    exe = _Path(sys.executable).parent / "drift-data"
+    proc = subprocess.Popen(
+        [str(exe), "simulate", "--out", str(out), *base],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    staging: list[_Path] = []
+    deadline = time.monotonic() + 120
+    while not staging and proc.poll() is None and time.monotonic() < deadline:
+        # the staging folder, once the bag inside it has bytes
+        staging = [d for d in out.glob(".world_000.*.tmp") if any(d.glob("*.mcap"))]
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert staging, "the bag's staging folder never appeared before the process ended"
+    assert staging[0].exists() and not (out / "world_000.mcap").exists()
+    result = CliRunner().invoke(app, ["simulate", "--out", str(out), *base])
+    assert result.exit_code == 0, result.output
+    assert digests(out) == digests(ref)
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in ref.iterdir())
