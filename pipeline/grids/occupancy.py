@@ -73,12 +73,15 @@ class OccupancyEvidence:
         self._gmin = np.full(self._gshape, np.inf, dtype=np.float64)
         self._ground_z: np.ndarray | None = None
         self._build_polar_window()
-        # range bins of the height-aware traversal (finer than a cell)
+        # range bins of the height-aware traversal (finer than a cell); the 2-D
+        # traversal compares ranges directly and needs none
         self._range_step = cfg.resolution_m / 2
         self._n_range = int(np.ceil(cfg.max_range_m / self._range_step)) + 2
-        self._win_ridx = np.minimum(
-            np.floor(self._win_range / self._range_step).astype(np.int32), self._n_range - 1
-        )
+        self._win_ridx = np.zeros((0, 0), dtype=np.int32)
+        if cfg.beam_pass_height_m is not None:
+            self._win_ridx = np.minimum(
+                np.floor(self._win_range / self._range_step).astype(np.int32), self._n_range - 1
+            )
 
     # -- geometry helpers -------------------------------------------------
 
@@ -190,14 +193,14 @@ class OccupancyEvidence:
         seen = np.zeros(nb)
         use = obstacle | ground
         np.maximum.at(seen, b[use], r[use])
+        empty = seen == 0
+        if cfg.beam_pass_height_m is not None:
+            self._add_low_passes(sensor, b, r, h, sensor_h, first_obstacle, empty)
+            return
         free_r = np.minimum(first_obstacle - cfg.free_margin_m, seen)
         # a bin between two beams' azimuths gets the shorter of its neighbours' ranges
-        empty = seen == 0
-        if cfg.beam_pass_height_m is None:
-            free_r[empty] = np.minimum(np.roll(free_r, 1), np.roll(free_r, -1))[empty]
-            self._add_passes(sensor, free_r.astype(np.float32))
-            return
-        self._add_low_passes(sensor, b, r, h, sensor_h, first_obstacle, empty)
+        free_r[empty] = np.minimum(np.roll(free_r, 1), np.roll(free_r, -1))[empty]
+        self._add_passes(sensor, free_r.astype(np.float32))
 
     def _add_low_passes(
         self,
@@ -344,9 +347,11 @@ def _inflation(
         dist = np.asarray(ndimage.distance_transform_edt(~occupied)) * resolution_m
     else:
         dist = np.full(occupied.shape, np.inf)
-    with np.errstate(over="ignore"):
-        cost = clearance_weight * np.exp(-(dist - inflation_m) / clearance_decay_m)
-    return dist <= inflation_m, cost.astype(np.float32)
+    with np.errstate(over="ignore"):  # a small decay overflows exp and the cast: inf, as meant
+        cost = (clearance_weight * np.exp(-(dist - inflation_m) / clearance_decay_m)).astype(
+            np.float32
+        )
+    return dist <= inflation_m, cost
 
 
 def with_obstacles(
