@@ -91,9 +91,17 @@ _UMASK = _umask()
 def atomic_path(target: Path) -> Iterator[Path]:
     """Yield a temp path beside ``target``; on success fsync it and rename it over ``target``.
 
-    Stale temps of dead writers in the same folder are swept first.
+    Stale temps of dead writers in the same folder are swept first. A folder at
+    ``target`` is a user's mistake (``--png DIR``, ``--out DIR`` for a file): a
+    :class:`~pipeline.errors.UsageError`, before anything is written.
     """
     target = Path(target)
+    if target.is_dir():
+        from pipeline.errors import UsageError
+
+        raise UsageError(
+            f"{target}: is a folder; pass the path of the file to write (it may lie inside it)"
+        )
     target.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(target.parent)
     fd, tmp_name = tempfile.mkstemp(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from enum import StrEnum
-from pathlib import Path  # noqa: TC003 (typer resolves the annotations at runtime)
+from pathlib import Path  # typer resolves the annotations at runtime
 from typing import TYPE_CHECKING
 
 import typer
@@ -134,12 +134,16 @@ def stats_cmd(
 def show_cmd(
     dataset: Path = DATASET_ARG,
     sample_id: str = typer.Argument(..., help="The sample_id to draw."),
-    png: Path = typer.Option(..., "--png", help="Output PNG path."),
+    png: Path | None = typer.Option(
+        None, "--png", help="Output PNG path (default: SAMPLE_ID.png here, ':' as '_')."
+    ),
     params: Path | None = PARAMS_OPT,
 ) -> None:
     """Bird's-eye PNG of one sample: 3 LiDAR frames, GT and expert paths, goals, challenge flags."""
     th = from_section(ChallengeThresholds, section("challenge", params))
     split, row = find_sample(dataset, sample_id)
+    if png is None:
+        png = Path(f"{sample_id.replace(':', '_').replace('/', '_')}.png")
     write_bytes(png, render_sample(split, row, th))
     err_console.print(f"wrote {png} ({split})")
 

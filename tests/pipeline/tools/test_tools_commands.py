@@ -13,7 +13,7 @@ from dataset_factory import N_TEST, N_TRAIN, refresh_bytes, rows_table
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.errors import InputNotFoundError
+from pipeline.errors import ExitCode, InputNotFoundError
 from pipeline.tools.validate import AdequacySettings, validate_dataset
 
 if TYPE_CHECKING:
@@ -250,6 +250,25 @@ def test_stats_json_counts_and_distributions(dataset: Path) -> None:
     table = runner.invoke(app, ["stats", str(dataset)], env={"COLUMNS": "200"})
     assert table.exit_code == 0
     assert "bag0000-a" in table.stdout and "points_per_sample" in table.stdout
+
+
+def test_show_without_png_writes_the_sample_id_here_and_refuses_a_folder(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """--png is optional, as in `drift plan`; a folder there is a usage error, not a bug."""
+    sid = "bag0000-a-test-00000"
+    monkeypatch.chdir(tmp_path)
+    result = runner.invoke(app, ["show", str(dataset), sid])
+    assert result.exit_code == 0, result.stderr
+    assert (tmp_path / f"{sid}.png").read_bytes().startswith(b"\x89PNG")
+    folder = tmp_path / "pngs"
+    folder.mkdir()
+    result = runner.invoke(app, ["show", str(dataset), sid, "--png", str(folder)])
+    assert result.exit_code == ExitCode.USAGE
+    assert result.stderr.strip().splitlines() == [
+        f"error: {folder}: is a folder; pass the path of the file to write (it may lie inside it)"
+    ]
+    assert list(folder.iterdir()) == []
 
 
 def test_show_writes_a_png(dataset: Path, tmp_path: Path) -> None:
