@@ -4,11 +4,17 @@ rosbags' AnyReader refuses ros1-profile MCAP and mcap's indexed reader fails on
 chunk-indexed files whose summary omits repeated channels, so messages are
 always streamed in file order. Topics and counts come from the summary section
 when it is complete, else from one streaming pass. A file cut short (or damaged
-in the middle) yields its readable prefix and records a warning.
+in the middle) yields its readable prefix and records a warning. A cut that falls
+inside a chunk keeps the chunk's whole records before it: the chunk's bytes that are
+there are decompressed as a stream (none, zstd or lz4) and read record by record. A
+chunk that is whole but does not decompress or check is corrupt, and yields nothing.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import struct
 from typing import TYPE_CHECKING, BinaryIO
 
 from mcap.reader import make_reader
@@ -28,6 +34,7 @@ if TYPE_CHECKING:
     from pipeline.io.readers.types import TypeRegistry
 
 MAGIC = b"\x89MCAP0\r\n"
+CHUNK_OPCODE = 0x06
 # MCAP schema encodings whose text rosbags can parse
 SCHEMA_FORMATS = {"ros1msg": MSG, "ros2msg": MSG, "ros2idl": IDL}
 
@@ -92,11 +99,13 @@ class McapFileReader(BagReader):
         with self.path.open("rb") as fh:
             it = self._records(fh)
             while True:
+                at = fh.tell()  # where the next top-level record starts
                 try:
                     rec = next(it)
                 except StopIteration:
                     return
                 except Exception as err:  # mcap raises struct, EOF, CRC, decompression errors
+                    kept = self._cut_chunk(at) if seen_any else []
                     if not seen_any:
                         raise BagFormatError(
                             f"{self.path}: not a readable MCAP file ({type(err).__name__}: {err}); "
@@ -105,16 +114,70 @@ class McapFileReader(BagReader):
                     note = (
                         f"MCAP stream ends early ({type(err).__name__}: {err}): the file is "
                         "truncated or corrupt; extracted the readable prefix"
+                        + (f" ({len(kept)} records of a chunk cut short)" if kept else "")
                     )
                     if note not in self.warnings:  # the file may be streamed more than once
                         self.warnings.append(note)
+                    for rec in kept:
+                        self._register(rec)
+                        yield rec
                     return
                 seen_any = True
-                if isinstance(rec, Schema):
-                    self._schemas.setdefault(rec.id, rec)
-                elif isinstance(rec, Channel):
-                    self._channels.setdefault(rec.id, rec)
+                self._register(rec)
                 yield rec
+
+    def _register(self, rec: object) -> None:
+        if isinstance(rec, Schema):
+            self._schemas.setdefault(rec.id, rec)
+        elif isinstance(rec, Channel):
+            self._channels.setdefault(rec.id, rec)
+
+    def _cut_chunk(self, at: int) -> list[object]:
+        """The whole records of a chunk at byte ``at`` that the end of the file cuts short.
+
+        A chunk record is ``0x06``, its u64 length, then start and end times (u64), the
+        uncompressed size (u64) and CRC (u32), the compression name (u32 length + text)
+        and the records' u64 length before the records. Nothing for a chunk that is whole
+        (its damage is corruption, not a cut) or whose head is cut.
+        """
+        with self.path.open("rb") as fh:
+            fh.seek(at)
+            head = fh.read(9)
+            if len(head) < 9 or head[0] != CHUNK_OPCODE:
+                return []
+            length = struct.unpack("<Q", head[1:])[0]
+            body = fh.read(min(length, self._size))
+        fixed = 8 + 8 + 8 + 4
+        if len(body) >= length or len(body) < fixed + 4:
+            return []
+        (name_len,) = struct.unpack_from("<I", body, fixed)
+        start = fixed + 4 + name_len + 8
+        if len(body) < start:
+            return []
+        compression = body[fixed + 4 : fixed + 4 + name_len]
+        data = body[start:]
+        try:
+            if compression == b"":
+                raw = data
+            elif compression == b"zstd":
+                import zstandard
+
+                raw = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+            elif compression == b"lz4":
+                import lz4.frame
+
+                raw = lz4.frame.LZ4FrameDecompressor().decompress(data)
+            else:
+                return []
+        except Exception:  # a stream that breaks before its first block
+            return []
+        kept: list[object] = []
+        reader = StreamReader(io.BytesIO(raw), skip_magic=True, record_size_limit=len(raw) + 1)
+        # the record that the cut falls inside, and the end of the data, end the loop
+        with contextlib.suppress(Exception):
+            for rec in reader.records:
+                kept.append(rec)
+        return kept
 
     def _build_topics(self) -> dict[str, Topic]:
         topics: dict[str, Topic] = {}

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
@@ -184,11 +185,19 @@ def write_ros2(path: Path, drive: Drive, storage: str = "sqlite3") -> Path:
     return path
 
 
-def write_mcap(path: Path, drive: Drive, profile: str = "ros2") -> Path:
+def write_mcap(
+    path: Path,
+    drive: Drive,
+    profile: str = "ros2",
+    compression: str = "zstd",
+    chunk_size: int = 1 << 20,
+) -> Path:
+    """A standalone MCAP of the drive; ``compression`` none, lz4 or zstd (mcap's default)."""
     ros1 = profile == "ros1"
     ts = ros1_store() if ros1 else get_typestore(Stores.ROS2_HUMBLE)
+    kind = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
     with path.open("wb") as fh:
-        w = McapWriter(fh)
+        w = McapWriter(fh, chunk_size=chunk_size, compression=kind[compression])
         w.start(profile=profile, library="drift-tests")
         chans: dict[str, int] = {}
         for topic, typ, t, msg in messages(ts, ros1, drive):

@@ -273,7 +273,8 @@ def test_truncated_bags_extract_their_readable_prefix(
 ) -> None:
     """A ROS1 bag (plain or lz4 chunks) or a ROS2 bag with mcap or sqlite3 storage, cut at
     40, 70 and 95 %: the scans before the cut are extracted, every one of them point for
-    point, and the manifest says what was lost."""
+    point, and the manifest says what was lost. The mcap storage here is 3 uncompressed
+    chunks of about 1 MB, so 40 % cuts inside the first: its whole records are kept."""
     drive = Drive(n_scans=400, points=150, n_odom=400)
     if kind.startswith("ros1"):
         src = write_ros1(tmp_path / "full.bag", drive, "lz4" if kind == "ros1-lz4" else None)
@@ -285,18 +286,35 @@ def test_truncated_bags_extract_their_readable_prefix(
         shutil.copytree(src, cut)
         storage = next(p for p in cut.iterdir() if p.suffix in (".mcap", ".db3"))
         storage.write_bytes(storage.read_bytes()[: int(storage.stat().st_size * frac)])
-    if kind == "ros2-mcap" and frac < 0.44:
-        # this bag's mcap storage is 3 chunks of about 1 MB, and a chunk is read whole: a cut
-        # inside the first one leaves no message (a real recorder's chunks are smaller)
-        with pytest.raises(BagFormatError, match=r"cut: cannot read the ROS2 bag"):
-            extract_bag(cut, tmp_path / "out", ExtractConfig())
-        return
     res = extract_bag(cut, tmp_path / "out", ExtractConfig())
     scans = res.manifest["extracted"]["scans"]
     assert (frac - 0.4) * drive.n_scans < scans < drive.n_scans
     assert any("readable prefix" in w for w in res.manifest["warnings"])
     # the scans that came out are the whole bag's first ones, point for point (the one a
     # cut falls inside must not come out with a zeroed tail)
+    seen = []
+    for scan in ExtractFolder(res.out_dir).iter_scans():
+        want = cloud_points(scan.index, drive)[drive.n_nan :]
+        np.testing.assert_array_equal(scan.xyz[:, 0], want["x"])
+        np.testing.assert_array_equal(scan.xyz[:, 2], want["z"])
+        seen.append(scan.index)
+    assert seen == list(range(scans))
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_an_mcap_cut_inside_its_one_compressed_chunk_keeps_the_chunks_whole_records(
+    compression: str, tmp_path: Path
+) -> None:
+    """The whole drive in one compressed chunk, cut at 50 %: the chunk's bytes decompress
+    as a stream, and the scans whose records lie before the cut come out point for point."""
+    drive = Drive(n_scans=200, points=150, n_odom=200)
+    src = write_mcap(tmp_path / "full.mcap", drive, compression=compression, chunk_size=1 << 26)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+    res = extract_bag(cut, tmp_path / "out", ExtractConfig())
+    scans = res.manifest["extracted"]["scans"]
+    assert 0.2 * drive.n_scans < scans < drive.n_scans
+    assert any("records of a chunk cut short" in w for w in res.manifest["warnings"])
     seen = []
     for scan in ExtractFolder(res.out_dir).iter_scans():
         want = cloud_points(scan.index, drive)[drive.n_nan :]
