@@ -266,6 +266,17 @@ def test_truncated_mcap_extracts_prefix(tmp_path: Path) -> None:
         extract_bag(inside, tmp_path / "out2", ExtractConfig())
 
 
+def _assert_the_first_scans(out_dir: Path, drive: Drive, n: int) -> None:
+    """The extract holds the drive's first ``n`` scans, every one point for point."""
+    seen = []
+    for scan in ExtractFolder(out_dir).iter_scans():
+        want = cloud_points(scan.index, drive)[drive.n_nan :]
+        np.testing.assert_array_equal(scan.xyz[:, 0], want["x"])
+        np.testing.assert_array_equal(scan.xyz[:, 2], want["z"])
+        seen.append(scan.index)
+    assert seen == list(range(n))
+
+
 @pytest.mark.parametrize("frac", [0.4, 0.7, 0.95])
 @pytest.mark.parametrize("kind", ["ros1", "ros1-lz4", "ros2-mcap", "ros2-sqlite3"])
 def test_truncated_bags_extract_their_readable_prefix(
@@ -292,13 +303,7 @@ def test_truncated_bags_extract_their_readable_prefix(
     assert any("readable prefix" in w for w in res.manifest["warnings"])
     # the scans that came out are the whole bag's first ones, point for point (the one a
     # cut falls inside must not come out with a zeroed tail)
-    seen = []
-    for scan in ExtractFolder(res.out_dir).iter_scans():
-        want = cloud_points(scan.index, drive)[drive.n_nan :]
-        np.testing.assert_array_equal(scan.xyz[:, 0], want["x"])
-        np.testing.assert_array_equal(scan.xyz[:, 2], want["z"])
-        seen.append(scan.index)
-    assert seen == list(range(scans))
+    _assert_the_first_scans(res.out_dir, drive, scans)
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4"])
@@ -315,13 +320,7 @@ def test_an_mcap_cut_inside_its_one_compressed_chunk_keeps_the_chunks_whole_reco
     scans = res.manifest["extracted"]["scans"]
     assert 0.2 * drive.n_scans < scans < drive.n_scans
     assert any("records of a chunk cut short" in w for w in res.manifest["warnings"])
-    seen = []
-    for scan in ExtractFolder(res.out_dir).iter_scans():
-        want = cloud_points(scan.index, drive)[drive.n_nan :]
-        np.testing.assert_array_equal(scan.xyz[:, 0], want["x"])
-        np.testing.assert_array_equal(scan.xyz[:, 2], want["z"])
-        seen.append(scan.index)
-    assert seen == list(range(scans))
+    _assert_the_first_scans(res.out_dir, drive, scans)
 
 
 def test_ros2_sqlite3_bag_cut_inside_its_first_pages_names_the_recovery(tmp_path: Path) -> None:
