@@ -7,6 +7,8 @@ the loss is recorded in the reader's warnings (the manifest's ``warnings``)."""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import yaml
@@ -21,7 +23,6 @@ from pipeline.io.readers.types import IDL, KNOWN_ENCODINGS, MSG
 
 if TYPE_CHECKING:
     from collections.abc import Collection, Generator
-    from pathlib import Path
 
     from pipeline.io.readers.types import TypeRegistry
 
@@ -86,9 +87,10 @@ class Rosbag2Reader(BagReader):
             self._open_mcaps(err)
 
     def _storage_files(self, suffix: str) -> list[Path]:
+        """The storage files in recording order (:func:`_recording_order`)."""
         if self.path.is_file():
             return [self.path] if self.path.suffix == suffix else []
-        return sorted(p for p in self.path.iterdir() if p.suffix == suffix)
+        return _recording_order(self.path, [p for p in self.path.iterdir() if p.suffix == suffix])
 
     def _open_sqlites(self, err: BaseException) -> None:
         """Each sqlite3 storage file's readable rows (:mod:`.sqlite_scan`), in file order."""
@@ -140,7 +142,7 @@ class Rosbag2Reader(BagReader):
         each yielding its readable prefix (a file cut short has no summary or end magic,
         which rosbags needs). sqlite3 storage has no such fallback."""
         files = (
-            sorted(p for p in self.path.iterdir() if p.suffix == ".mcap")
+            _recording_order(self.path, [p for p in self.path.iterdir() if p.suffix == ".mcap"])
             if self.path.is_dir()
             else []
         )
@@ -223,6 +225,24 @@ class Rosbag2Reader(BagReader):
     def close(self) -> None:
         if not self._mcaps and not self._sqlites:
             self._reader.close()
+
+
+def _recording_order(folder: Path, files: list[Path]) -> list[Path]:
+    """``files`` in metadata.yaml's ``relative_file_paths`` order where it is readable,
+    else (and after the listed ones) by name with numbers compared as numbers, so that
+    ``bag_2`` comes before ``bag_10``."""
+    try:
+        info = yaml.safe_load((folder / METADATA).read_text())["rosbag2_bagfile_information"]
+        listed = [Path(str(f)).name for f in info.get("relative_file_paths") or []]
+    except Exception:  # no, or a damaged, metadata.yaml
+        listed = []
+
+    def key(p: Path) -> tuple[int, tuple[str | int, ...]]:
+        if p.name in listed:
+            return listed.index(p.name), ()
+        return len(listed), tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name))
+
+    return sorted(files, key=key)
 
 
 def _compressed(path: Path) -> bool:

@@ -251,3 +251,16 @@ def test_ros1_bag_cut_before_its_first_message_is_a_format_error(tmp_path: Path)
         open_bag(cut) as r,
     ):
         list(r.messages())
+
+
+def test_damaged_bag_storage_files_are_read_in_recording_order(tmp_path: Path) -> None:
+    """When rosbags cannot open a split bag, its files are read in metadata.yaml's order,
+    else by name with numbers as numbers (``_2`` before ``_10``), not as strings."""
+    from pipeline.io.readers.rosbag2 import _recording_order
+
+    files = [tmp_path / n for n in ("b_10.db3", "b_2.db3", "b_1.db3")]
+    assert [p.name for p in _recording_order(tmp_path, files)] == ["b_1.db3", "b_2.db3", "b_10.db3"]
+    (tmp_path / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  relative_file_paths: [b_10.db3, b_1.db3]\n"
+    )
+    assert [p.name for p in _recording_order(tmp_path, files)] == ["b_10.db3", "b_1.db3", "b_2.db3"]
