@@ -228,12 +228,12 @@ def main() -> None:
         if stage in args.stages:
             result[stage] = _data_stage(work, stage, args.kills, ref_s, rng)
             _print(stage, result[stage])
-    if "train" in args.stages or "eval" in args.stages:
-        result["train"] = _train_stage(work, args.kills if "train" in args.stages else 0, rng)
-        r = result["train"]
-        print(f"train: {r['rerun_identical']}/{r['kills']} identical, resumed {r['resumed']}")
-        if "train" not in args.stages:
-            del result["train"]
+    if "train" in args.stages or "eval" in args.stages:  # eval scores the reference run
+        train = _train_stage(work, args.kills if "train" in args.stages else 0, rng)
+        if "train" in args.stages:
+            result["train"] = train
+            print(f"train: {train['rerun_identical']}/{train['kills']} identical, "
+                  f"resumed {train['resumed']}")  # fmt: skip
     if "eval" in args.stages:
         result["eval"] = _eval_stage(work, args.kills, rng)
         _print("eval", result["eval"])

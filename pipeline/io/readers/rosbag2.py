@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from rosbags.interfaces import ConnectionExtRosbag2, MessageDefinitionFormat
@@ -227,15 +227,20 @@ class Rosbag2Reader(BagReader):
             self._reader.close()
 
 
+def _bag_info(folder: Path) -> dict[str, Any]:
+    """metadata.yaml's ``rosbag2_bagfile_information``; empty where it is missing or damaged."""
+    try:
+        info = yaml.safe_load((folder / METADATA).read_text())["rosbag2_bagfile_information"]
+    except Exception:  # no, or a damaged, metadata.yaml
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
 def _recording_order(folder: Path, files: list[Path]) -> list[Path]:
     """``files`` in metadata.yaml's ``relative_file_paths`` order where it is readable,
     else (and after the listed ones) by name with numbers compared as numbers, so that
     ``bag_2`` comes before ``bag_10``."""
-    try:
-        info = yaml.safe_load((folder / METADATA).read_text())["rosbag2_bagfile_information"]
-        listed = [Path(str(f)).name for f in info.get("relative_file_paths") or []]
-    except Exception:  # no, or a damaged, metadata.yaml
-        listed = []
+    listed = [Path(str(f)).name for f in _bag_info(folder).get("relative_file_paths") or []]
 
     def key(p: Path) -> tuple[int, tuple[str | int, ...]]:
         if p.name in listed:
@@ -246,10 +251,7 @@ def _recording_order(folder: Path, files: list[Path]) -> list[Path]:
 
 
 def _compressed(path: Path) -> bool:
-    """Whether metadata.yaml says the storage is compressed (unreadable: assume not)."""
-    meta = path / METADATA
-    try:
-        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-        return bool(info.get("compression_format")) and bool(info.get("compression_mode"))
-    except Exception:  # no, or a damaged, metadata.yaml: the rows say what they hold
-        return False
+    """Whether metadata.yaml says the storage is compressed (unreadable: assume not, and
+    the rows say what they hold)."""
+    info = _bag_info(path)
+    return bool(info.get("compression_format")) and bool(info.get("compression_mode"))

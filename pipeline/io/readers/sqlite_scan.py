@@ -9,10 +9,10 @@ page it cannot read.
 sqlite reads a page past the end of the file as zeros. A zeroed table page gives rows
 whose fields are empty (seen in the tests' cut bags), so the scan stops at the first such
 row. A cut inside a message's chain of overflow pages could, in principle, give a row
-whole in length with a zeroed tail and no error; that was not seen on 92 cuts at page
-boundaries of a test bag, but in a file shorter than its header says the last row read is
-dropped anyway: rows are appended in order, and only the one that straddles the cut can
-hold pages past it.
+whole in length with a zeroed tail and no error; the tests' cut bags have not shown it,
+but in a file shorter than its header says the last row read is dropped anyway, as a
+guard: rows are appended in order, and only the one that straddles the cut can hold
+pages past it.
 """
 
 from __future__ import annotations
