@@ -66,8 +66,6 @@ BEARING_BIN_DEG: Final = 30
 PATH_EDGES_M: Final = (0, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
 #: waypoints of the straight line (as many as a trajectory has)
 LINE_WAYPOINTS: Final = 16
-#: validate's default bar: fewer test places than this cannot rank planners
-MIN_TEST_PLACES: Final = 100
 LABELS_FILE: Final = "labels.parquet"
 
 _GT_KEYS = ("fde", "lf", "jerk", "collided", "success")

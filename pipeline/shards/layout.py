@@ -27,6 +27,10 @@ TEST: Final = "test"
 CHALLENGE: Final = "challenge"
 SPLITS: Final = (TRAIN, TEST, CHALLENGE)
 
+#: validate's default bar (pipeline/shards/adequacy.py): fewer test places than this
+#: cannot rank planners
+MIN_TEST_PLACES: Final = 100
+
 #: the split whose statistics normalize the model
 STATS_SPLIT: Final = TRAIN
 

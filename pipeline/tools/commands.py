@@ -14,11 +14,7 @@ from pipeline.atomic import write_bytes
 from pipeline.cliutil import err_console, handle_errors, info, warn
 from pipeline.config import from_section, section
 from pipeline.errors import UsageError, ValidationError
-from pipeline.mining.metrics import ChallengeThresholds
-from pipeline.shards.adequacy import MIN_TEST_PLACES
-from pipeline.tools.show import find_sample, render_sample, sample_ids
-from pipeline.tools.stats import dataset_stats, print_stats
-from pipeline.tools.validate import AdequacySettings, SplitSettings, validate_dataset
+from pipeline.shards.layout import MIN_TEST_PLACES
 
 if TYPE_CHECKING:
     from drift.metrics import MetricsConfig
@@ -62,6 +58,9 @@ def validate_cmd(
     split can compare planners (enough places, some samples whose straight line to the goal
     collides); exit 8 on problems.
     """
+    from pipeline.mining.metrics import ChallengeThresholds
+    from pipeline.tools.validate import AdequacySettings, SplitSettings, validate_dataset
+
     th = from_section(ChallengeThresholds, section("challenge", params))
     # flags beat info.json, which beats the params' split section
     split_params = section("split", params)
@@ -115,6 +114,9 @@ def stats_cmd(
     whether each split can compare planners (places, bags, goal bearing, path length, the
     straight line's collision rate, the ground truth scored as a prediction).
     """
+    from pipeline.tools.show import sample_ids
+    from pipeline.tools.stats import dataset_stats, print_stats
+
     if ids:
         for sid in sample_ids(dataset, split.value if split is not None else None):
             typer.echo(sid)
@@ -140,6 +142,9 @@ def show_cmd(
     params: Path | None = PARAMS_OPT,
 ) -> None:
     """Bird's-eye PNG of one sample: 3 LiDAR frames, GT and expert paths, goals, challenge flags."""
+    from pipeline.mining.metrics import ChallengeThresholds
+    from pipeline.tools.show import find_sample, render_sample
+
     th = from_section(ChallengeThresholds, section("challenge", params))
     split, row = find_sample(dataset, sample_id)
     if png is None:

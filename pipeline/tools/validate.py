@@ -25,7 +25,6 @@ from pipeline.errors import PipelineError
 from pipeline.mining.metrics import CRITERIA, ChallengeThresholds, Mode
 from pipeline.shards.adequacy import (
     ADEQUACY_KEY,
-    MIN_TEST_PLACES,
     PLACE_M,
     AdequacyAccumulator,
     add_table,
@@ -41,6 +40,7 @@ from pipeline.shards.info import (
 from pipeline.shards.layout import (
     CHALLENGE,
     INFO_PATH,
+    MIN_TEST_PLACES,
     REBUILD,
     SPLITS,
     STATS_PATH,
