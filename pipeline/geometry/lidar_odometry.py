@@ -13,8 +13,10 @@ uses as it would use wheel odometry (the guess of each scan, the de-skew poses, 
 - KISS-ICP runs on one thread (``max_num_threads=1``): its parallel reductions would
   otherwise make the poses depend on the thread count, and the same log must give the
   same bytes.
-- The voxel size follows KISS-ICP's own rule (max range / 100); ranges are clipped to
-  ``[min_range_m, max_range_m]``.
+- The voxel size follows KISS-ICP's own rule (max range / 100) unless ``voxel_m`` is
+  given; ranges are clipped to ``[min_range_m, max_range_m]``. ``bench/probe_lidar_odom.py``
+  tries other voxels and de-skew off against the simulator's truth (docs/DECISIONS.md
+  "LiDAR-only odometry is a command-line choice").
 """
 
 from __future__ import annotations
@@ -77,10 +79,12 @@ def kiss_icp_track(
     *,
     min_range_m: float,
     max_range_m: float = 100.0,
+    voxel_m: float | None = None,
+    deskew: bool = True,
     on_scan: Callable[[], None] | None = None,
 ) -> LidarOdometry:
     """Run KISS-ICP over ``folder``'s scans; ``extrinsic(frame)`` gives ``T_base_lidar``
-    (None: no link, the LiDAR frame is the base)."""
+    (None: no link, the LiDAR frame is the base). ``voxel_m`` None: KISS-ICP's rule."""
     try:
         from kiss_icp.config import KISSConfig
         from kiss_icp.kiss_icp import KissICP
@@ -91,8 +95,8 @@ def kiss_icp_track(
     config = KISSConfig()
     config.data.max_range = float(max_range_m)
     config.data.min_range = float(min_range_m)
-    config.data.deskew = True
-    config.mapping.voxel_size = float(max_range_m) / 100.0
+    config.data.deskew = deskew
+    config.mapping.voxel_size = float(max_range_m) / 100.0 if voxel_m is None else float(voxel_m)
     config.registration.max_num_threads = 1
     odometry = KissICP(config)
     stamps = folder.scan_stamps
@@ -136,6 +140,7 @@ def kiss_icp_track(
         "odometry": "lidar",
         "method": f"KISS-ICP (kiss-icp {metadata.version('kiss-icp')})",
         "voxel_m": config.mapping.voxel_size,
+        "deskew": config.data.deskew,
         "range_m": [config.data.min_range, config.data.max_range],
         "threads": 1,
         "scans_registered": registered,

@@ -86,3 +86,16 @@ def test_a_drive_without_odometry_goes_through_the_chain(no_odometry: Path) -> N
         assert r.exit_code == 0, (stage[0], r.stderr)
     labels = pq.read_table(next((root / "labels").glob("*/labels.parquet")))
     assert labels.num_rows > 0
+
+
+def test_the_voxel_and_deskew_of_a_lidar_track_can_be_set(no_odometry: Path) -> None:
+    """``kiss_icp_track(voxel_m=..., deskew=...)``: what bench/probe_lidar_odom.py varies."""
+    from pipeline.geometry.lidar_odometry import kiss_icp_track
+    from pipeline.io.extracted import extract_folders
+
+    (folder,) = extract_folders(no_odometry / "ex")
+    shipped = kiss_icp_track(folder, lambda _f: None, min_range_m=0.5)
+    probed = kiss_icp_track(folder, lambda _f: None, min_range_m=0.5, voxel_m=0.5, deskew=False)
+    assert (shipped.record["voxel_m"], shipped.record["deskew"]) == (1.0, True)
+    assert (probed.record["voxel_m"], probed.record["deskew"]) == (0.5, False)
+    assert not np.allclose(shipped.position, probed.position, equal_nan=True)
