@@ -131,7 +131,7 @@ def test_cvae_kl_weight_and_seeded_sampling(
     planner = _planner(tiny_dataset, "cvae", kl_weight=0.5, aux_losses=False)
     torch.manual_seed(1)
     out = planner.loss(tiny_batch)
-    assert float(out["kl"]) > 0
+    assert float(out["kl"].detach()) > 0
     torch.testing.assert_close(out["loss"], out["simple"] + 0.5 * out["kl"])
     torch.manual_seed(1)
     off = planner.loss(tiny_batch, {"simple": 1.0, "kl": 0.0})
