@@ -306,6 +306,11 @@ def main() -> None:
         "goal_ray2_over_ray1": GOAL_RAY2_OVER_RAY1,
         "goal_met": ray_speedup >= GOAL_RAY2_OVER_RAY1,
         "speedup_ray2_over_ray1_joined": round(joined_speedup, 3),
+        # where the parallel part is thin: the driver's serial share shows per stage
+        "speedup_ray2_over_ray1_per_stage": {
+            name: {s: round(times[f"ray1{sfx}"][s] / times[f"ray2{sfx}"][s], 3) for s in STAGES}
+            for name, sfx in (("cluster_per_command", ""), ("joined", "_joined"))
+        },
         "goal_met_joined": joined_speedup >= GOAL_RAY2_OVER_RAY1,
         # what two CPU-bound processes gain over one on this machine, before and after
         "machine_ceiling_two_over_one": {"before": ceiling_before, "after": ceiling_after},
