@@ -9,6 +9,7 @@ and a wrong name gets click's own message. ``app`` (every command) is built on f
 
 from __future__ import annotations
 
+import functools
 import importlib
 import sys
 from typing import TYPE_CHECKING
@@ -68,17 +69,16 @@ def _command(argv: Sequence[str]) -> str | None:
     return next((a for a in argv if not a.startswith("-")), None)
 
 
-_full: typer.Typer | None = None
+@functools.cache
+def _every_command() -> typer.Typer:
+    return build_app()
 
 
 def __getattr__(name: str) -> typer.Typer:
     """``pipeline.cli.app``: every command, built on first use."""
-    global _full
     if name != "app":
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    if _full is None:
-        _full = build_app()
-    return _full
+    return _every_command()
 
 
 def main() -> None:

@@ -27,8 +27,8 @@ TEST: Final = "test"
 CHALLENGE: Final = "challenge"
 SPLITS: Final = (TRAIN, TEST, CHALLENGE)
 
-#: validate's default bar (pipeline/shards/adequacy.py): fewer test places than this
-#: cannot rank planners
+#: `drift-data validate`'s default bar: a test split with fewer distinct places (the
+#: adequacy record's 1 m cells) cannot rank planners
 MIN_TEST_PLACES: Final = 100
 
 #: the split whose statistics normalize the model

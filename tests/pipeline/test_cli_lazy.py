@@ -48,14 +48,13 @@ def _loaded(*argv: str) -> set[str]:
 @pytest.mark.parametrize("command", ["extract", "inspect"])
 def test_an_io_command_leaves_the_later_stages_libraries_unloaded(command: str) -> None:
     loaded = _loaded(command, "--help")
+    assert cli.COMMANDS[command] in loaded
     assert not loaded & {"scipy", "numba", "polars", "torch", "open3d"}
     # nor are the layers of the other stages
     assert not loaded & {"pipeline.labelling", "pipeline.geometry", "pipeline.shards.build"}
 
 
-def test_the_root_help_still_lists_every_command() -> None:
-    done = subprocess.run(
-        [sys.executable, "-c", _PROBE, "--help"], capture_output=True, text=True, check=True
-    )
-    for name in cli.COMMANDS:
-        assert name in done.stdout, name
+@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["no-such-command"]])
+def test_without_a_known_command_every_layer_is_loaded(argv: list[str]) -> None:
+    """The root help lists every command, and a typo gets click's message among them."""
+    assert set(cli.COMMANDS.values()) <= _loaded(*argv)
