@@ -72,16 +72,20 @@ class _FirstScans:
 def run(folder: Any, truth: dict[str, np.ndarray], scans: int, v: dict[str, Any]) -> dict[str, Any]:
     from dataclasses import replace
 
+    from pipeline.config import from_section, section
     from pipeline.geometry.lidar_odometry import kiss_icp_track
-    from pipeline.geometry.register import _extrinsic_or_none
+    from pipeline.geometry.register import RegisterConfig, _extrinsic_or_none
     from pipeline.geometry.trajectory_error import ate
     from pipeline.geometry.transforms import transform_points
 
+    # the shipped register section with the robot profile applied: the min range and the
+    # base frame that `drift-data register --odometry lidar` uses
+    cfg = from_section(RegisterConfig, section("register", None))
     tf_static = folder.tf_static()
     frame = folder.manifest.get("lidar_frame") or next(iter(folder.iter_scans())).frame_id
 
     def extrinsic(f: str) -> np.ndarray | None:
-        return _extrinsic_or_none(tf_static, "base_link", f.lstrip("/"))
+        return _extrinsic_or_none(tf_static, cfg.base_frame, (cfg.lidar_frame or f).lstrip("/"))
 
     t_bl = extrinsic(frame)
     t_bl = np.eye(4) if t_bl is None else t_bl
@@ -99,7 +103,7 @@ def run(folder: Any, truth: dict[str, np.ndarray], scans: int, v: dict[str, Any]
     track = kiss_icp_track(
         _FirstScans(folder, scans, keep),  # type: ignore[arg-type]
         extrinsic,
-        min_range_m=0.5,
+        min_range_m=cfg.min_range_m,
         max_range_m=float(v.get("max_range_m") or 100.0),
         voxel_m=v.get("voxel_m"),
         deskew=bool(v.get("deskew", True)),
@@ -120,6 +124,7 @@ def run(folder: Any, truth: dict[str, np.ndarray], scans: int, v: dict[str, Any]
         "travel_ratio": round(travel_est / max(travel_ref, 1e-9), 3),
         "travel_truth_m": round(travel_ref, 1),
         "voxel_m": track.record["voxel_m"],
+        "min_range_m": cfg.min_range_m,
         "seconds": round(seconds, 1),
     }
 

@@ -17,10 +17,10 @@ It prints and writes ``bench/out/scale.json``: seconds per stage and mode, the s
 as ratios measured in the same run (goal: Ray 2 workers ≥ 1.7× Ray 1 worker over the
 data stages on a 2-core machine, for both kinds of cluster), the machine's own ceiling
 (one CPU-bound process alone against two at once, before and after the stages, with the
-share of CPU time the hypervisor stole), Ray's fixed cost per
-command (start and stop, or join), and a projection for N machines: the per-bag work
-divides over min(bags, CPUs) workers, while what the driver does (Ray's start-up or
-join, the label report, writing the shards from the bags' parts) stays serial.
+share of CPU time the hypervisor stole), Ray's fixed cost per command (start and stop,
+or join), and a projection for N machines: the per-bag work divides over min(bags, CPUs)
+workers, while what the driver does (Ray's start-up or join, the label report, writing
+the shards from the bags' parts) stays serial.
 """
 
 from __future__ import annotations
@@ -100,6 +100,11 @@ def _ray_overhead(work: Path, env: dict[str, str]) -> float:
         f"ray.init(num_cpus=2, include_dashboard=False, _temp_dir={str(work / '.ray')!r}); "
         "ray.shutdown(); print(time.perf_counter()-t)"
     )
+    return _snippet_seconds(snippet, env)
+
+
+def _snippet_seconds(snippet: str, env: dict[str, str]) -> float:
+    """Run a Python snippet that prints its own seconds last; return them."""
     done = subprocess.run(
         [sys.executable, "-c", snippet], env=env, capture_output=True, text=True, check=True
     )
@@ -172,10 +177,7 @@ def _join_overhead(address: str, env: dict[str, str]) -> float:
         "f = ray.remote(lambda: __import__('pipeline.io.extract') and 0); "
         "ray.get(f.remote()); ray.shutdown(); print(time.perf_counter()-t)"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", snippet], env=env, capture_output=True, text=True, check=True
-    )
-    return float(done.stdout.strip().splitlines()[-1])
+    return _snippet_seconds(snippet, env)
 
 
 class _Head:
@@ -245,6 +247,7 @@ def main() -> None:
     times: dict[str, dict[str, float]] = {}
     digests: dict[str, dict[str, str]] = {}
     steal: dict[str, float | None] = {}
+    join_s = float("nan")  # measured on the 1-CPU joined cluster
     ceiling_before = _ceiling(env)
     for mode in MODES:
         head = _Head(int(mode[3]), work, env) if mode.endswith("_joined") else None
@@ -272,7 +275,8 @@ def main() -> None:
     total = {m: round(sum(t.values()), 2) for m, t in times.items()}
     overhead = _ray_overhead(work, env)
     ceiling_after = _ceiling(env)
-    ceiling = sorted([ceiling_before["two_over_one"], ceiling_after["two_over_one"]])[0]
+    # the lower of the two: the speed-ups are then read against the tighter ceiling
+    ceiling = min(ceiling_before["two_over_one"], ceiling_after["two_over_one"])
 
     p = yaml.safe_load(local_params.read_text())
     p["train"]["presets"]["quick"].update(threads=2, val_every=10_000)
