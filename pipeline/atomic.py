@@ -38,6 +38,17 @@ def _fsync_dir(path: Path) -> None:
 _STALE = re.compile(r"^\..+\.(\d+)\.(?:[A-Za-z0-9_]{8}\.tmp|old)$")
 
 
+def _pid_prefix(name: str) -> str:
+    """``.NAME.PID.``: how every temp name that :func:`sweep_stale` reads begins."""
+    return f".{name}.{os.getpid()}."
+
+
+def staging_dir(folder: Path, name: str) -> Path:
+    """A new temp folder in ``folder`` for ``name``, named so that :func:`sweep_stale`
+    removes it once this process is gone."""
+    return Path(tempfile.mkdtemp(prefix=_pid_prefix(name), suffix=".tmp", dir=folder))
+
+
 def _alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
@@ -105,7 +116,7 @@ def atomic_path(target: Path) -> Iterator[Path]:
     target.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(target.parent)
     fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent
+        prefix=_pid_prefix(target.name), suffix=".tmp", dir=target.parent
     )
     os.close(fd)
     tmp = Path(tmp_name)
@@ -180,14 +191,12 @@ def atomic_dir(target: Path) -> Iterator[Path]:
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(target.parent)
-    tmp = Path(
-        tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
-    )
+    tmp = staging_dir(target.parent, target.name)
     tmp.chmod(0o777 & ~_UMASK)
     try:
         yield tmp
         if target.exists():
-            old = target.with_name(f".{target.name}.{os.getpid()}.old")
+            old = target.with_name(f"{_pid_prefix(target.name)}old")
             shutil.rmtree(old, ignore_errors=True)
             target.rename(old)
             tmp.rename(target)

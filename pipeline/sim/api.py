@@ -23,9 +23,7 @@ Nothing else in the pipeline imports this module: its only product is bag files.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,7 +32,14 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline import __version__
-from pipeline.atomic import params_hash, sweep_stale, write_json, write_npz, write_table
+from pipeline.atomic import (
+    params_hash,
+    staging_dir,
+    sweep_stale,
+    write_json,
+    write_npz,
+    write_table,
+)
 from pipeline.errors import UsageError
 from pipeline.sim.bagwriter import TOPICS, MultiBagWriter, bag_paths
 from pipeline.sim.config import FORMATS, SimConfig, world_stem
@@ -142,9 +147,9 @@ def simulate_world(
     static_q = np.array([0.0, 0.0, 0.0, 1.0])
     final = bag_paths(out_dir, stem)
     # the staging folder carries this process's pid, so that a re-run after a kill -9
-    # finds the dead writer's folder and sweeps it (pipeline.atomic.sweep_stale)
+    # finds the dead writer's folder and sweeps it
     sweep_stale(out_dir)
-    staging = Path(tempfile.mkdtemp(prefix=f".{stem}.{os.getpid()}.", suffix=".tmp", dir=out_dir))
+    staging = staging_dir(out_dir, stem)
     t_cast = 0.0
     with MultiBagWriter(staging, final, cfg.formats, cfg.mcap_compression) as bags:
         msg = MessageFactory(bags.store2)
