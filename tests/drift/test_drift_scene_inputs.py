@@ -161,14 +161,14 @@ def test_densified_collision_loss_sees_a_post_between_two_waypoints() -> None:
     mask = torch.ones(1, 1, dtype=torch.bool)
     assert float(L.l_coll(traj, post, mask, r_safe=0.4).detach()) == 0.0
     dense = L.l_coll(traj, post, mask, r_safe=0.4, step_m=0.1)
-    assert float(dense) > 0.0
+    assert float(dense.detach()) > 0.0
     dense.backward()
     assert traj.grad is not None
     # it pushes the two waypoints beside the post away from it (y < 0 side)
     assert float(traj.grad[0, 3, 1]) > 0 and float(traj.grad[0, 4, 1]) > 0
     # a clear path costs nothing
     far = torch.tensor([[[4.5, 5.0, 0.5]]])
-    assert float(L.l_coll(traj, far, mask, r_safe=0.4, step_m=0.1)) == 0.0
+    assert float(L.l_coll(traj, far, mask, r_safe=0.4, step_m=0.1).detach()) == 0.0
 
 
 @pytest.mark.parametrize("w", [None, torch.tensor([1.0, 0.0])])
