@@ -64,7 +64,14 @@ if TYPE_CHECKING:
     from pipeline.io.readers.base import BagReader, RawMessage
 
 HASH_CHUNK = 1 << 22
-FLOAT_LISTS = ("x", "y", "z", "intensity", "t_offset")
+# Per-column Parquet encodings of scans.parquet, chosen by measurement on the 586 MB bench
+# bag (docs/DECISIONS.md "Extraction against raw message iteration"): byte-stream-split
+# makes noisy float coordinates compress under zstd, but the per-point times and rings
+# repeat from scan to scan and compress better (and faster) plain.
+SPLIT_FLOATS = ("x", "y", "z", "intensity")
+# column statistics only where a reader can use them (time ranges); on 26 M point values
+# per column they cost write time and say nothing
+STATS_COLUMNS = ("stamp_ns", "log_time_ns", "n_points")
 BAG_ID_HASH_CHARS = 8
 
 
@@ -140,14 +147,15 @@ class _ScanWriter:
         schema = spec("scans").schema.with_metadata(schema_metadata("scans"))
         self.schema = schema
         # Dictionary encoding of high-cardinality float lists costs ~15x the write time for
-        # nothing; byte-stream-split makes float coordinates compress under zstd.
+        # nothing (SPLIT_FLOATS and STATS_COLUMNS above say what else was measured).
         self.writer = pq.ParquetWriter(
             path,
             schema,
             compression=PARQUET_COMPRESSION,
             compression_level=zstd_level,
             use_dictionary=["frame_id"],
-            column_encoding={f"{c}.list.element": "BYTE_STREAM_SPLIT" for c in FLOAT_LISTS},
+            column_encoding={f"{c}.list.element": "BYTE_STREAM_SPLIT" for c in SPLIT_FLOATS},
+            write_statistics=list(STATS_COLUMNS),
         )
         self.rows_per_group = rows_per_group
         self.rows: list[tuple[int, int, str, Cloud]] = []

@@ -17,8 +17,9 @@ import io
 import struct
 from typing import TYPE_CHECKING, BinaryIO
 
+from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader
 
 from pipeline.errors import BagFormatError
@@ -35,6 +36,11 @@ if TYPE_CHECKING:
 
 MAGIC = b"\x89MCAP0\r\n"
 CHUNK_OPCODE = 0x06
+SCHEMA_OPCODE = 0x03
+CHANNEL_OPCODE = 0x04
+MESSAGE_OPCODE = 0x05
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 # MCAP schema encodings whose text rosbags can parse
 SCHEMA_FORMATS = {"ros1msg": MSG, "ros2msg": MSG, "ros2idl": IDL}
 
@@ -48,6 +54,54 @@ def _complete_summary(summary: Summary | None) -> bool:
     return all(
         ch.schema_id == 0 or ch.schema_id in summary.schemas for ch in summary.channels.values()
     )
+
+
+def chunk_records(chunk: Chunk) -> list[object]:
+    """The Schema, Channel and Message records of a whole chunk, in order.
+
+    What mcap's ``breakup_chunk`` returns, read with ``struct`` on the decompressed bytes:
+    other record types inside a chunk are skipped, and a record that runs past the end of
+    the chunk, or a compression that is not none, zstd or lz4, raises (the chunk is corrupt,
+    and the caller ends the stream there).
+    """
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise ValueError(f"unknown chunk compression {chunk.compression!r}")
+    out: list[object] = []
+    pos, end = 0, len(data)
+    head, msg_head = _RECORD_HEAD, _MESSAGE_HEAD
+    while pos < end:
+        opcode, length = head.unpack_from(data, pos)
+        start = pos + head.size
+        pos = start + length
+        if pos > end:
+            raise ValueError(f"a record of {length} bytes runs past the end of its chunk")
+        if opcode == MESSAGE_OPCODE:
+            if length < msg_head.size:
+                raise ValueError(f"a message record of {length} bytes is too short")
+            channel_id, sequence, log_time, publish_time = msg_head.unpack_from(data, start)
+            out.append(
+                Message(
+                    channel_id=channel_id,
+                    log_time=log_time,
+                    data=data[start + msg_head.size : pos],
+                    publish_time=publish_time,
+                    sequence=sequence,
+                )
+            )
+        elif opcode in (SCHEMA_OPCODE, CHANNEL_OPCODE):
+            body = ReadDataStream(io.BytesIO(data[start:pos]))
+            out.append(Schema.read(body) if opcode == SCHEMA_OPCODE else Channel.read(body))
+    return out
 
 
 class McapFileReader(BagReader):
@@ -83,8 +137,10 @@ class McapFileReader(BagReader):
         self._topics = self._build_topics()
 
     def _records(self, fh: BinaryIO) -> Iterator[object]:
-        # The size limit keeps a corrupt length field from allocating gigabytes.
-        return iter(StreamReader(fh, record_size_limit=self._size).records)
+        # The size limit keeps a corrupt length field from allocating gigabytes. Chunks come
+        # whole and are broken up by chunk_records (mcap's own loop reads a chunk's records
+        # through a Python stream object, which was most of the time of reading a bag).
+        return iter(StreamReader(fh, record_size_limit=self._size, emit_chunks=True).records)
 
     def _scan(self) -> dict[int, int]:
         counts: dict[int, int] = {}
@@ -102,6 +158,7 @@ class McapFileReader(BagReader):
                 at = fh.tell()  # where the next top-level record starts
                 try:
                     rec = next(it)
+                    recs = chunk_records(rec) if isinstance(rec, Chunk) else (rec,)
                 except StopIteration:
                     return
                 except Exception as err:  # mcap raises struct, EOF, CRC, decompression errors
@@ -123,8 +180,9 @@ class McapFileReader(BagReader):
                         yield rec
                     return
                 seen_any = True
-                self._register(rec)
-                yield rec
+                for one in recs:
+                    self._register(one)
+                    yield one
 
     def _register(self, rec: object) -> None:
         if isinstance(rec, Schema):

@@ -42,6 +42,76 @@ def test_conformance_file_reads_expected_messages(path: Path) -> None:
     assert got == _expected_messages(path)
 
 
+def _mcap_own_messages(path: Path) -> list[tuple[str, int, bytes]]:
+    """(topic, log time, payload) of every message, as mcap's own streaming reader gives them."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics: dict[int, str] = {}
+    out = []
+    with path.open("rb") as fh:
+        for rec in StreamReader(fh).records:
+            if isinstance(rec, Channel):
+                topics.setdefault(rec.id, rec.topic)
+            elif isinstance(rec, Message):
+                out.append((topics[rec.channel_id], rec.log_time, bytes(rec.data)))
+    return out
+
+
+def test_chunks_broken_up_here_give_mcaps_own_messages() -> None:
+    # the reader breaks chunks up itself (chunk_records); every chunked conformance file
+    # must give the messages of mcap's own loop, byte for byte and in the same order
+    checked = 0
+    for path in CONFORMANCE:
+        if "ch" not in path.stem.split("-"):
+            continue
+        try:
+            want = _mcap_own_messages(path)
+        except Exception:
+            continue  # a file mcap's reader cannot stream is covered by the tests above
+        with open_bag(path) as reader:
+            got = [(m.topic, m.log_time_ns, bytes(m.data)) for m in reader.messages()]
+        assert got == want, path.name
+        checked += 1
+    assert checked >= 100
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_compressed_chunks_give_mcaps_own_messages(compression: str, tmp_path: Path) -> None:
+    # the conformance files' chunks are all uncompressed; small chunks: many per file
+    from io_bags import Drive, write_mcap
+
+    src = write_mcap(tmp_path / "d.mcap", Drive(n_scans=30), compression=compression,
+                     chunk_size=4096)  # fmt: skip
+    with open_bag(src) as reader:
+        got = [(m.topic, m.log_time_ns, bytes(m.data)) for m in reader.messages()]
+        assert reader.warnings == []
+    assert got == _mcap_own_messages(src)
+    assert len(got) > 30
+
+
+def test_chunk_records_refuses_an_unknown_compression_and_a_record_past_its_chunk(
+    tmp_path: Path,
+) -> None:
+    from mcap.records import Chunk
+
+    from pipeline.io.readers.mcap_file import chunk_records
+
+    chunk = Chunk(
+        message_start_time=0, message_end_time=0, uncompressed_size=0, uncompressed_crc=0,
+        compression="brotli", data=b"",
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="brotli"):
+        chunk_records(chunk)
+    # a record whose length runs past its chunk's end
+    bad = Chunk(
+        message_start_time=0, message_end_time=0, uncompressed_size=9, uncompressed_crc=0,
+        compression="", data=bytes([0x05]) + (1000).to_bytes(8, "little"),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="past the end"):
+        chunk_records(bad)
+
+
 def test_conformance_corpus_reads_without_rejections() -> None:
     # stronger than the per-file rule: today every conformance file streams completely
     rejected = []
