@@ -181,6 +181,7 @@ stages:
         - drift/losses.py
         - drift/train.py
         - drift/models
+        - pipeline/geometry/obstacles.py
       params:
         - train
         - metrics
@@ -219,6 +220,10 @@ stages:
         - dataset/challenge
         - drift/evaluate.py
         - drift/metrics.py
+        - drift/data.py
+        - drift/diffusion.py
+        - drift/models
+        - pipeline/geometry/obstacles.py
       params:
         - eval
         - metrics
@@ -247,6 +252,10 @@ stages:
         - dataset/train
         - drift/evaluate.py
         - drift/metrics.py
+        - drift/data.py
+        - drift/diffusion.py
+        - drift/models
+        - pipeline/geometry/obstacles.py
       params:
         - eval
         - metrics
@@ -272,6 +281,10 @@ stages:
       - dataset/challenge
       - drift/evaluate.py
       - drift/metrics.py
+      - drift/data.py
+      - drift/diffusion.py
+      - drift/models
+      - pipeline/geometry/obstacles.py
     params:
       - eval
       - metrics
@@ -302,7 +315,12 @@ stages:
       - dataset/challenge
       - drift/evaluate.py
       - drift/metrics.py
+      - drift/data.py
+      - drift/diffusion.py
+      - drift/models
+      - pipeline/geometry/obstacles.py
       - drift/refine.py
+      - drift/losses.py
     params:
       - eval
       - metrics
@@ -331,7 +349,12 @@ stages:
       - dataset/challenge
       - drift/evaluate.py
       - drift/metrics.py
+      - drift/data.py
+      - drift/diffusion.py
+      - drift/models
+      - pipeline/geometry/obstacles.py
       - drift/refine.py
+      - drift/losses.py
     params:
       - eval
       - metrics
@@ -357,8 +380,12 @@ stages:
       - dataset/challenge
       - drift/evaluate.py
       - drift/metrics.py
+      - drift/data.py
+      - drift/diffusion.py
+      - drift/models
+      - pipeline/geometry/obstacles.py
       - drift/refine.py
-      - drift/models/reference.py
+      - drift/losses.py
     params:
       - eval
       - metrics
@@ -379,6 +406,12 @@ stages:
     deps:
       - drift/report.py
       - drift/figures.py
+      # the trajectory grid plans its samples with the checkpoints
+      - drift/evaluate.py
+      - drift/data.py
+      - drift/diffusion.py
+      - drift/models
+      - pipeline/geometry/obstacles.py
       - dataset/challenge
       - dataset/meta
       - reports/pipeline/register.json

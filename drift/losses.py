@@ -22,6 +22,7 @@ import torch
 
 # Stands in for +inf in the soft-DTW table: finite, so logsumexp gradients stay 0, not NaN.
 _BIG = 1e10
+_FAR_M = 1e6  # where l_coll moves padding obstacle points (m)
 
 
 @dataclass
@@ -205,13 +206,19 @@ def l_coll(
     # The nearest point is found without autograd (the (B, P, K) table is the cost), and
     # only the distance to it is differentiated: the gradient of a min is that of its
     # argmin, so this is the same loss and gradient as differentiating the whole table.
+    # Padding points are moved far away before the table instead of masking the table:
+    # cdist's entries depend on their own two points only, so the real entries are the
+    # same, and a (B, P, K) masked copy was a fifth of a DRIFT training step.
     oxy = obstacles[..., :2]
     with torch.no_grad():
-        d_all = torch.cdist(pts, oxy).masked_fill(~mask.unsqueeze(1), float("inf"))
-        d_min, arg = d_all.min(dim=2)
+        far = torch.where(mask.unsqueeze(-1), oxy, torch.full_like(oxy, _FAR_M))
+        d_min, arg = torch.cdist(pts, far).min(dim=2)
+        real = d_min < 0.5 * _FAR_M  # False where a sample has no obstacle point
     near = torch.gather(oxy, 1, arg.unsqueeze(-1).expand(-1, -1, 2))  # B, P, 2
     nearest = torch.where(
-        torch.isfinite(d_min), (pts - near).square().sum(-1).clamp_min(1e-12).sqrt(), d_min
+        real,
+        (pts - near).square().sum(-1).clamp_min(1e-12).sqrt(),
+        torch.full_like(d_min, float("inf")),
     )
     hinge = (r_safe - nearest).clamp_min(0.0) ** 2
     seg = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)

@@ -37,7 +37,7 @@ import torch
 from torch import nn
 
 from drift.models.base import Denoiser
-from drift.models.ssp import gather_nodes
+from drift.models.ssp import FAR, far_padding, gather_nodes
 
 if TYPE_CHECKING:
     from drift.models.base import SceneEncoding
@@ -82,11 +82,11 @@ def nearest_nodes(
     query_xy: torch.Tensor, node_xyz: torch.Tensor, node_mask: torch.Tensor, k: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The k nodes nearest (xy) to every query: indices (B, M, k) and validity (B, M, k)."""
-    d = torch.cdist(query_xy, node_xyz[..., :2])
-    d = d.masked_fill(~node_mask.unsqueeze(1), float("inf"))
-    kk = min(k, d.shape[2])
-    dist, idx = torch.topk(d, kk, dim=2, largest=False)
-    return idx, torch.isfinite(dist)
+    with torch.no_grad():
+        d = torch.cdist(query_xy, far_padding(node_xyz[..., :2], node_mask))
+        kk = min(k, d.shape[2])
+        dist, idx = torch.topk(d, kk, dim=2, largest=False)
+    return idx, dist < 0.5 * FAR
 
 
 class GTGRUDenoiser(Denoiser):
@@ -191,12 +191,17 @@ class GTGRUDenoiser(Denoiser):
             v_g = self.v_d(vals) * any_valid.unsqueeze(-1).to(vals.dtype)  # B, M, k, 3H
         h = torch.tanh(self.h0(cond))
         outs = []
+        # per-waypoint views made once: indexing [:, i] inside the loop made the backward
+        # pass zero-fill a whole (B, M, ...) gradient for every waypoint
+        pres = pre.unbind(1)
+        if self.cfg.use_attention:
+            k_hs, k_bs, v_gs = k_h.unbind(1), k_b.unbind(1), v_g.unbind(1)
         for i in range(m):
-            g = pre[:, i]
+            g = pres[i]
             if self.cfg.use_attention:
-                score = (k_h[:, i] @ h.unsqueeze(-1)).squeeze(-1) + k_b[:, i]  # B, k
+                score = (k_hs[i] @ h.unsqueeze(-1)).squeeze(-1) + k_bs[i]  # B, k
                 alpha = torch.softmax(score, dim=-1)
-                g = g + (alpha.unsqueeze(1) @ v_g[:, i]).squeeze(1)  # V_d d_m, B, 3H
+                g = g + (alpha.unsqueeze(1) @ v_gs[i]).squeeze(1)  # V_d d_m, B, 3H
             zr = self.u_zr(h)
             z = torch.sigmoid(g[:, :hsz] + zr[:, :hsz])
             r = torch.sigmoid(g[:, hsz : 2 * hsz] + zr[:, hsz:])

@@ -259,6 +259,19 @@ def voxelize(
     return out_c, out_n, out_m
 
 
+FAR = 1e6  # where padding nodes are put for a nearest-neighbour search
+
+
+def far_padding(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``x`` (B, N, D) with its padding rows (``mask`` False) moved to ``FAR``.
+
+    ``torch.cdist``'s entries depend on their own two rows only, so a search against this
+    finds the same real neighbours at the same distances as masking the distance table
+    with inf, and the padding at a distance of at least ``FAR`` instead of inf.
+    """
+    return torch.where(mask.unsqueeze(-1), x, torch.full_like(x, FAR))
+
+
 def knn_indices(feat: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tensor:
     """Indices (B, Nn, k) of each node's k nearest valid nodes (itself included).
 
@@ -266,12 +279,14 @@ def knn_indices(feat: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tensor:
     node itself, which leaves the EdgeConv max unchanged (its edge term is zero).
     """
     b, nn_, _ = feat.shape
-    d = torch.cdist(feat, feat)
-    d = d.masked_fill(~mask.unsqueeze(1), float("inf"))
-    kk = min(k, nn_)
-    dist, idx = torch.topk(d, kk, dim=2, largest=False)
+    # the indices carry no gradient; padding nodes are moved far away as neighbours
+    # instead of masking the (B, Nn, Nn) table (the real entries are the same)
+    with torch.no_grad():
+        d = torch.cdist(feat, far_padding(feat, mask))
+        kk = min(k, nn_)
+        dist, idx = torch.topk(d, kk, dim=2, largest=False)
     self_idx = torch.arange(nn_, device=feat.device).view(1, nn_, 1).expand(b, nn_, kk)
-    idx = torch.where(torch.isfinite(dist), idx, self_idx)
+    idx = torch.where(dist < 0.5 * FAR, idx, self_idx)
     if kk < k:
         idx = torch.cat([idx, self_idx[..., :1].expand(b, nn_, k - kk)], dim=2)
     return idx
