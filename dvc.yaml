@@ -11,6 +11,7 @@ stages:
       --report reports/pipeline/simulate.json
     deps:
       - pipeline/sim
+      - schemas
     params:
       - bags
       - simulate
@@ -25,6 +26,7 @@ stages:
     deps:
       - data/sim
       - pipeline/io
+      - schemas
     params:
       - bags
       - extract
@@ -47,6 +49,8 @@ stages:
     deps:
       - extract
       - pipeline/geometry
+      - pipeline/io
+      - schemas
     params:
       - register
       - robots/${robot}.yaml:
@@ -69,6 +73,9 @@ stages:
       - extract
       - register
       - pipeline/grids
+      - pipeline/io
+      - pipeline/geometry
+      - schemas
     params:
       - map
       - robots/${robot}.yaml:
@@ -89,8 +96,10 @@ stages:
       - register
       - map
       - pipeline/labelling
-      - pipeline/geometry/obstacles.py
-      - pipeline/grids/occupancy.py
+      - pipeline/io
+      - pipeline/geometry
+      - pipeline/grids
+      - schemas
     params:
       - label
       - split
@@ -116,9 +125,13 @@ stages:
       - register
       - map
       - pipeline/shards
-      - pipeline/mining/metrics.py
-      - pipeline/labelling/clouds.py
-      - pipeline/geometry/obstacles.py
+      - pipeline/io
+      - pipeline/geometry
+      - pipeline/grids
+      - pipeline/labelling
+      - pipeline/mining
+      - drift/metrics.py
+      - schemas
     params:
       - shard
       - challenge
@@ -142,6 +155,13 @@ stages:
       - dataset/test
       - dataset/meta
       - pipeline/mining
+      - pipeline/shards
+      - pipeline/tools
+      - pipeline/geometry
+      - pipeline/grids
+      - pipeline/labelling
+      - drift/metrics.py
+      - schemas
     params:
       - challenge
     outs:
@@ -182,6 +202,9 @@ stages:
         - drift/train.py
         - drift/models
         - pipeline/geometry/obstacles.py
+        - drift/metrics.py
+        - drift/refine.py
+        - schemas
       params:
         - train
         - metrics
@@ -224,6 +247,11 @@ stages:
         - drift/diffusion.py
         - drift/models
         - pipeline/geometry/obstacles.py
+        - drift/train.py
+        - drift/distributed.py
+        - drift/losses.py
+        - drift/refine.py
+        - schemas
       params:
         - eval
         - metrics
@@ -256,6 +284,11 @@ stages:
         - drift/diffusion.py
         - drift/models
         - pipeline/geometry/obstacles.py
+        - drift/train.py
+        - drift/distributed.py
+        - drift/losses.py
+        - drift/refine.py
+        - schemas
       params:
         - eval
         - metrics
@@ -285,6 +318,11 @@ stages:
       - drift/diffusion.py
       - drift/models
       - pipeline/geometry/obstacles.py
+      - drift/train.py
+      - drift/distributed.py
+      - drift/losses.py
+      - drift/refine.py
+      - schemas
     params:
       - eval
       - metrics
@@ -321,6 +359,9 @@ stages:
       - pipeline/geometry/obstacles.py
       - drift/refine.py
       - drift/losses.py
+      - drift/train.py
+      - drift/distributed.py
+      - schemas
     params:
       - eval
       - metrics
@@ -355,6 +396,9 @@ stages:
       - pipeline/geometry/obstacles.py
       - drift/refine.py
       - drift/losses.py
+      - drift/train.py
+      - drift/distributed.py
+      - schemas
     params:
       - eval
       - metrics
@@ -386,6 +430,9 @@ stages:
       - pipeline/geometry/obstacles.py
       - drift/refine.py
       - drift/losses.py
+      - drift/train.py
+      - drift/distributed.py
+      - schemas
     params:
       - eval
       - metrics
@@ -490,6 +537,12 @@ stages:
       - runs/drift_refined_scene_shuffled/eval_test/per_sample.parquet
       - runs/drift_refined_scene_shuffled/eval_challenge/metrics.json
       - runs/drift_refined_scene_shuffled/eval_challenge/per_sample.parquet
+      - drift/train.py
+      - drift/distributed.py
+      - drift/losses.py
+      - drift/metrics.py
+      - drift/refine.py
+      - schemas
     params:
       - report
     outs:
