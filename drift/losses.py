@@ -20,9 +20,10 @@ from dataclasses import dataclass
 
 import torch
 
+from drift.models.base import FAR, far_padding
+
 # Stands in for +inf in the soft-DTW table: finite, so logsumexp gradients stay 0, not NaN.
 _BIG = 1e10
-_FAR_M = 1e6  # where l_coll moves padding obstacle points (m)
 
 
 @dataclass
@@ -211,9 +212,8 @@ def l_coll(
     # same, and a (B, P, K) masked copy was a fifth of a DRIFT training step.
     oxy = obstacles[..., :2]
     with torch.no_grad():
-        far = torch.where(mask.unsqueeze(-1), oxy, torch.full_like(oxy, _FAR_M))
-        d_min, arg = torch.cdist(pts, far).min(dim=2)
-        real = d_min < 0.5 * _FAR_M  # False where a sample has no obstacle point
+        d_min, arg = torch.cdist(pts, far_padding(oxy, mask)).min(dim=2)
+        real = d_min < 0.5 * FAR  # False where a sample has no obstacle point
     near = torch.gather(oxy, 1, arg.unsqueeze(-1).expand(-1, -1, 2))  # B, P, 2
     nearest = torch.where(
         real,

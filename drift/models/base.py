@@ -38,6 +38,21 @@ Batch = dict[str, torch.Tensor]
 FRAME_KEYS = ("points", "obstacles", "goal", "goal_far", "traj")
 
 
+# where padding points are put for a nearest-neighbour search (L_coll, the SSP graph, the
+# GTGRU's node lookup)
+FAR = 1e6
+
+
+def far_padding(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``x`` (B, N, D) with its padding rows (``mask`` False) moved to ``FAR``.
+
+    ``torch.cdist``'s entries depend on their own two rows only, so a search against this
+    finds the same real neighbours at the same distances as masking the distance table
+    with inf, and the padding at a distance of at least ``FAR`` instead of inf.
+    """
+    return torch.where(mask.unsqueeze(-1), x, torch.full_like(x, FAR))
+
+
 def goal_rotation(goal: torch.Tensor) -> torch.Tensor:
     """(B, 2) goals → (B, 2, 2) rotations R with R g on +x (identity for a goal at 0)."""
     th = torch.atan2(goal[:, 1], goal[:, 0])

@@ -36,8 +36,8 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
-from drift.models.base import Denoiser
-from drift.models.ssp import FAR, far_padding, gather_nodes
+from drift.models.base import FAR, Denoiser, far_padding
+from drift.models.ssp import gather_nodes
 
 if TYPE_CHECKING:
     from drift.models.base import SceneEncoding

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
-from drift.models.base import SceneEncoder, SceneEncoding
+from drift.models.base import FAR, SceneEncoder, SceneEncoding, far_padding
 
 if TYPE_CHECKING:
     from drift.models.base import Batch
@@ -257,19 +257,6 @@ def voxelize(
     out_n[vb[keep], slot[keep]] = counts[keep]
     out_m[vb[keep], slot[keep]] = True
     return out_c, out_n, out_m
-
-
-FAR = 1e6  # where padding nodes are put for a nearest-neighbour search
-
-
-def far_padding(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """``x`` (B, N, D) with its padding rows (``mask`` False) moved to ``FAR``.
-
-    ``torch.cdist``'s entries depend on their own two rows only, so a search against this
-    finds the same real neighbours at the same distances as masking the distance table
-    with inf, and the padding at a distance of at least ``FAR`` instead of inf.
-    """
-    return torch.where(mask.unsqueeze(-1), x, torch.full_like(x, FAR))
 
 
 def knn_indices(feat: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tensor:
