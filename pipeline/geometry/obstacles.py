@@ -116,7 +116,16 @@ def first_hit(
     if len(pts) == 0:
         return None
     dense = densify(path, step)
-    d, _ = cKDTree(pts).query(dense, k=1, distance_upper_bound=radius)
+    # Only points inside the path's box grown by the radius can lie within the radius of
+    # a densified point (they all lie in the waypoints' box). A tree over those alone
+    # answers the same question: building a tree over the whole cloud (~4,500 points)
+    # cost most of the time. The margin covers rounding in the box's edges.
+    grow = radius + 1e-6
+    lo, hi = dense.min(axis=0) - grow, dense.max(axis=0) + grow
+    near = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+    if len(near) == 0:
+        return None
+    d, _ = cKDTree(near).query(dense, k=1, distance_upper_bound=radius)
     hit = np.flatnonzero(d < radius)
     return np.asarray(dense[hit[0]]) if len(hit) else None
 

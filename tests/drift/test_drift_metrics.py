@@ -44,6 +44,33 @@ def test_grazing_point_collides_at_03() -> None:
     assert M.collisions(path, [np.zeros((0, 3))], 0.3).tolist() == [False]
 
 
+def test_first_hit_is_the_brute_force_answer() -> None:
+    """The hit test only builds its tree over the points near the path: the first hit
+    is the one that checking every densified point against every obstacle point gives,
+    for paths of every shape and for points just inside and outside the radius."""
+    from pipeline.geometry.obstacles import densify, first_hit
+
+    rng = np.random.default_rng(11)
+    radius, step = 0.3, 0.05
+    for case in range(300):
+        path = np.cumsum(rng.normal(0.0, 1.0, (17, 2)), axis=0)
+        path[0] = 0.0
+        pts = rng.uniform(-12.0, 12.0, (int(rng.integers(1, 400)), 2))
+        dense = densify(path, step)
+        if case % 3 == 0:  # points at nearly the radius from a densified point
+            at = dense[rng.integers(0, len(dense), 20)]
+            ang = rng.uniform(0.0, 2 * np.pi, 20)
+            rad = radius + rng.choice([-1e-9, 1e-9, -1e-4, 1e-4], 20)
+            pts = np.concatenate([pts, at + rad[:, None] * np.c_[np.cos(ang), np.sin(ang)]])
+        d = np.linalg.norm(dense[:, None, :] - pts[None, :, :], axis=-1).min(axis=1)
+        hit = np.flatnonzero(d < radius)
+        got = first_hit(path, pts, radius, step)
+        if len(hit) == 0:
+            assert got is None, case
+        else:
+            assert got is not None and np.array_equal(got, dense[hit[0]]), case
+
+
 def test_densify_spacing() -> None:
     pts = M.densify(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.12]]), 0.05)
     gaps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
