@@ -120,7 +120,7 @@ def main() -> None:
         ]
         result["training_loop_s"] = round(sum(loops), 1)
     if args.note:
-        result["runs"] = args.note
+        result["note"] = args.note
     if args.caveat:
         result["caveats"] = args.caveat
     out = args.out or OUT / f"dag_cost_{args.profile}.json"

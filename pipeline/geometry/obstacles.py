@@ -113,11 +113,9 @@ def first_hit(
     """The first point of one (P, 2) path, densified every ``step``, that lies within
     ``radius`` of a point of ``points_xy``; None where the path is clear."""
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
-    if len(pts) == 0:
-        return None
     dense = densify(path, step)
     # Only points inside the path's box grown by the radius can lie within the radius of
-    # a densified point (they all lie in the waypoints' box). A tree over those alone
+    # a densified point. A tree over those alone (none: the path is clear)
     # answers the same question: building a tree over the whole cloud (~4,500 points)
     # cost most of the time. The margin covers rounding in the box's edges.
     grow = radius + 1e-6
